@@ -1,0 +1,438 @@
+"""Message types of the keyhole wire protocol (see ``protocol/SPEC.md``, the authority).
+
+A message is a multipart ZeroMQ message. Frame 0 is a msgpack map, the header, with at least
+``type`` and ``v``; an ``arrays`` entry lists ``[name, dtype, shape]`` for every following
+frame, which is the raw little-endian buffer of that array. Binary STL travels as a ``|u1``
+array named ``stl``. Nothing is pickled and no floats travel as msgpack lists.
+
+Decoding is strict where it matters and tolerant where the spec says so: unknown extra header
+fields are ignored, but a missing or mistyped field, a frame whose length disagrees with its
+declared shape, a dtype outside the allowed set, non-finite numbers, or a different major
+version raise :class:`ProtocolError` (or a subclass) with a message that names the field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import msgpack
+import numpy as np
+
+from .errors import LimitError, ProtocolError, VersionError
+from .stl import MAX_TRIANGLES, TRIANGLE_BYTES, stl_triangle_count
+
+PROTOCOL_VERSION = "1.0"
+PROTOCOL_MAJOR = int(PROTOCOL_VERSION.split(".")[0])
+
+#: Application limit on a whole message (all frames). Above it the peer answers ``error``.
+MAX_MESSAGE_BYTES = 64 * 1024 * 1024
+#: Hard cap set as ZMQ_MAXMSGSIZE on every socket; libzmq drops the connection above it.
+HARD_CAP_BYTES = 2 * MAX_MESSAGE_BYTES
+#: Limit on the msgpack header frame.
+MAX_HEADER_BYTES = 1024 * 1024
+
+ALLOWED_DTYPES = {"<f4", "<f8", "<i4", "<i8", "<u4", "|u1", "<i2", "|i1"}
+
+if tuple(int(p) for p in msgpack.version[:3]) < (1, 2, 1):  # pragma: no cover
+    raise ImportError("keyhole's protocol needs msgpack >= 1.2.1 (older Unpackers can crash)")
+
+
+def _major(v: str) -> int:
+    try:
+        return int(str(v).split(".")[0])
+    except ValueError:
+        raise ProtocolError(f"protocol version {v!r} is not of the form MAJOR.MINOR") from None
+
+
+def check_version(v: str) -> None:
+    """Raise VersionError unless ``v`` has our major version."""
+    if _major(v) != PROTOCOL_MAJOR:
+        raise VersionError(
+            f"protocol version mismatch: peer speaks {v}, this side speaks {PROTOCOL_VERSION}"
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# schema description
+# --------------------------------------------------------------------------------------------
+
+_FLOAT = (float, int)
+
+
+@dataclass(frozen=True)
+class _Arr:
+    """An array field: allowed dtypes, dimensionality, and whether it must be finite."""
+
+    dtypes: tuple[str, ...]
+    ndim: int
+    finite: bool = True
+    nonnegative: bool = False
+
+
+class Message:
+    """Base of all message dataclasses."""
+
+    TYPE: ClassVar[str] = ""
+    HEADER: ClassVar[dict[str, tuple]] = {}  # name -> accepted python types
+    ARRAYS: ClassVar[dict[str, _Arr]] = {}
+
+    def header_fields(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in self.HEADER}
+
+
+def _check_finite_value(name: str, value: Any) -> None:
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ProtocolError(f"field {name!r} is not finite ({value})", code="non_finite")
+    if isinstance(value, dict):
+        for k, v in value.items():
+            _check_finite_value(f"{name}.{k}", v)
+    if isinstance(value, (list, tuple)):
+        for i, v in enumerate(value):
+            _check_finite_value(f"{name}[{i}]", v)
+
+
+@dataclass(frozen=True, eq=False)
+class Hello(Message):
+    """Client → server: who I am. ``capabilities`` is a free map (engines, max rays, …)."""
+
+    TYPE: ClassVar[str] = "hello"
+    HEADER: ClassVar[dict] = {"role": (str,), "name": (str,), "capabilities": (dict,)}
+    role: str = "raytracer"
+    name: str = ""
+    capabilities: dict = field(default_factory=dict)
+    v: str = PROTOCOL_VERSION
+
+
+@dataclass(frozen=True, eq=False)
+class Welcome(Message):
+    """Server → client: session accepted, with the scene's optics and beam/tracer settings.
+
+    ``optics`` is ``{"kind": "table"}`` with the arrays ``optics_T``, ``optics_n``,
+    ``optics_k`` (K, -, -), or ``{"kind": "constant", "absorptivity": A}``.
+    """
+
+    TYPE: ClassVar[str] = "welcome"
+    HEADER: ClassVar[dict] = {
+        "session_id": (str,),
+        "scene": (str,),
+        "material": (str,),
+        "optics": (dict,),
+        "beam": (dict,),
+        "tracer": (dict,),
+    }
+    ARRAYS: ClassVar[dict] = {
+        "optics_T": _Arr(("<f8",), 1, nonnegative=True),
+        "optics_n": _Arr(("<f8",), 1),
+        "optics_k": _Arr(("<f8",), 1),
+    }
+    session_id: str = ""
+    scene: str = ""
+    material: str = ""
+    optics: dict = field(default_factory=dict)
+    beam: dict = field(default_factory=dict)
+    tracer: dict = field(default_factory=dict)
+    optics_T: np.ndarray | None = None
+    optics_n: np.ndarray | None = None
+    optics_k: np.ndarray | None = None
+    v: str = PROTOCOL_VERSION
+
+
+@dataclass(frozen=True, eq=False)
+class Surface(Message):
+    """Server → client: the surface to trace at exchange ``step``.
+
+    stl : binary STL bytes (n triangles). temperature : (n,) float32, K.
+    beam : {"position": [x, y, z] m, "direction": [dx, dy, dz], "power_W", "spot_diameter_m",
+    "velocity": [vx, vy, vz] m/s}.
+    """
+
+    TYPE: ClassVar[str] = "surface"
+    HEADER: ClassVar[dict] = {
+        "session_id": (str,),
+        "step": (int,),
+        "t": _FLOAT,
+        "beam": (dict,),
+    }
+    ARRAYS: ClassVar[dict] = {
+        "stl": _Arr(("|u1",), 1, finite=False),
+        "temperature": _Arr(("<f4",), 1, nonnegative=True),
+    }
+    session_id: str = ""
+    step: int = 0
+    t: float = 0.0
+    beam: dict = field(default_factory=dict)
+    stl: bytes = b""
+    temperature: np.ndarray | None = None
+    v: str = PROTOCOL_VERSION
+
+
+@dataclass(frozen=True, eq=False)
+class Intensity(Message):
+    """Client → server: absorbed intensity per triangle (W/m², float32) and the power book."""
+
+    TYPE: ClassVar[str] = "intensity"
+    HEADER: ClassVar[dict] = {
+        "session_id": (str,),
+        "step": (int,),
+        "incident_W": _FLOAT,
+        "absorbed_W": _FLOAT,
+        "escaped_W": _FLOAT,
+        "lost_W": _FLOAT,
+        "n_rays": (int,),
+        "trace_s": _FLOAT,
+    }
+    ARRAYS: ClassVar[dict] = {"intensity": _Arr(("<f4",), 1, nonnegative=True)}
+    session_id: str = ""
+    step: int = 0
+    incident_W: float = 0.0
+    absorbed_W: float = 0.0
+    escaped_W: float = 0.0
+    lost_W: float = 0.0
+    n_rays: int = 0
+    trace_s: float = 0.0
+    intensity: np.ndarray | None = None
+    v: str = PROTOCOL_VERSION
+
+
+@dataclass(frozen=True, eq=False)
+class Error(Message):
+    """Either side: the message it answers was refused. The sender keeps running."""
+
+    TYPE: ClassVar[str] = "error"
+    HEADER: ClassVar[dict] = {"code": (str,), "message": (str,)}
+    code: str = "error"
+    message: str = ""
+    v: str = PROTOCOL_VERSION
+
+
+@dataclass(frozen=True, eq=False)
+class Bye(Message):
+    """Server → client: the run is over. ``summary`` is a small map (steps, energy book)."""
+
+    TYPE: ClassVar[str] = "bye"
+    HEADER: ClassVar[dict] = {"summary": (dict,)}
+    summary: dict = field(default_factory=dict)
+    v: str = PROTOCOL_VERSION
+
+
+@dataclass(frozen=True, eq=False)
+class Heartbeat(Message):
+    """Either side, every heartbeat interval: I am alive (``busy`` while computing)."""
+
+    TYPE: ClassVar[str] = "heartbeat"
+    HEADER: ClassVar[dict] = {"busy": (bool,)}
+    busy: bool = False
+    v: str = PROTOCOL_VERSION
+
+
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    cls.TYPE: cls for cls in (Hello, Welcome, Surface, Intensity, Error, Bye, Heartbeat)
+}
+
+
+# --------------------------------------------------------------------------------------------
+# encode
+# --------------------------------------------------------------------------------------------
+
+
+def _as_wire_array(name: str, spec: _Arr, value) -> np.ndarray:
+    if isinstance(value, (bytes, bytearray, memoryview)):
+        arr = np.frombuffer(value, dtype=np.uint8)
+    else:
+        arr = np.asarray(value)
+        if arr.dtype.str not in spec.dtypes:
+            arr = arr.astype(spec.dtypes[0])
+    if arr.ndim != spec.ndim:
+        raise ProtocolError(f"array {name!r} must have {spec.ndim} dimension(s), got {arr.ndim}")
+    return np.ascontiguousarray(arr)
+
+
+def encode(msg: Message) -> list[bytes | memoryview]:
+    """Encode a message into ZeroMQ frames: [msgpack header, array buffers...]."""
+    header: dict[str, Any] = {"type": msg.TYPE, "v": msg.v}
+    for name in msg.HEADER:
+        value = getattr(msg, name)
+        _check_finite_value(name, value)
+        header[name] = value
+    frames: list = []
+    arrays = []
+    for name, spec in msg.ARRAYS.items():
+        value = getattr(msg, name)
+        if value is None:
+            continue
+        arr = _as_wire_array(name, spec, value)
+        if spec.finite and arr.dtype.kind == "f" and not np.isfinite(arr).all():
+            bad = np.flatnonzero(~np.isfinite(arr))
+            raise ProtocolError(
+                f"array {name!r} has non-finite values at indices {bad[:10].tolist()}",
+                code="non_finite",
+            )
+        arrays.append([name, arr.dtype.str, list(arr.shape)])
+        frames.append(memoryview(arr).cast("B") if arr.size else b"")
+    header["arrays"] = arrays
+    return [msgpack.packb(header, use_bin_type=True)] + frames
+
+
+# --------------------------------------------------------------------------------------------
+# decode
+# --------------------------------------------------------------------------------------------
+
+
+def _frame_len(frame) -> int:
+    return frame.nbytes if isinstance(frame, memoryview) else len(frame)
+
+
+def decode_header(frame0) -> dict:
+    """Parse and minimally validate frame 0 (type, version). Raises ProtocolError."""
+    if _frame_len(frame0) > MAX_HEADER_BYTES:
+        raise LimitError(f"header frame is {_frame_len(frame0)} bytes, over {MAX_HEADER_BYTES}")
+    try:
+        header = msgpack.unpackb(
+            bytes(frame0),
+            raw=False,
+            strict_map_key=True,
+            max_str_len=MAX_HEADER_BYTES,
+            max_bin_len=MAX_HEADER_BYTES,
+            max_array_len=100_000,
+            max_map_len=10_000,
+            max_ext_len=0,
+        )
+    except Exception as exc:  # msgpack raises several types; all mean "not a header"
+        raise ProtocolError(f"header is not valid msgpack: {type(exc).__name__}: {exc}") from None
+    if not isinstance(header, dict):
+        raise ProtocolError(f"header must be a msgpack map, got {type(header).__name__}")
+    mtype = header.get("type")
+    if not isinstance(mtype, str):
+        raise ProtocolError("header has no string field 'type'")
+    v = header.get("v")
+    if not isinstance(v, str):
+        raise ProtocolError("header has no string field 'v' (protocol version)")
+    if mtype != "error":  # an error must be readable across versions: it may be the refusal
+        check_version(v)
+    if mtype not in MESSAGE_TYPES:
+        raise ProtocolError(f"unknown message type {mtype!r}", code="unknown_type")
+    return header
+
+
+def decode(frames: list, max_triangles: int = MAX_TRIANGLES) -> Message:
+    """Decode ZeroMQ frames into a message object; raise ProtocolError naming what is wrong.
+
+    Array frames are not copied: the returned arrays are read-only views of the frames.
+    """
+    if not frames:
+        raise ProtocolError("empty message")
+    total = sum(_frame_len(f) for f in frames)
+    if total > MAX_MESSAGE_BYTES:
+        raise LimitError(f"message is {total} bytes, over the limit of {MAX_MESSAGE_BYTES}")
+    header = decode_header(frames[0])
+    cls = MESSAGE_TYPES[header["type"]]
+    kwargs: dict[str, Any] = {"v": header["v"]}
+    for name, types in cls.HEADER.items():
+        if name not in header:
+            raise ProtocolError(f"{cls.TYPE} message lacks field {name!r}", code="missing_field")
+        value = header[name]
+        if isinstance(value, bool) and bool not in types:
+            raise ProtocolError(f"{cls.TYPE}.{name} must be {types[0].__name__}, got bool")
+        if not isinstance(value, types):
+            raise ProtocolError(
+                f"{cls.TYPE}.{name} must be {types[0].__name__}, got {type(value).__name__}",
+                code="bad_field",
+            )
+        _check_finite_value(f"{cls.TYPE}.{name}", value)
+        if types is _FLOAT:
+            value = float(value)
+        kwargs[name] = value
+    declared = header.get("arrays", [])
+    if not isinstance(declared, list):
+        raise ProtocolError("header field 'arrays' must be a list")
+    if len(declared) != len(frames) - 1:
+        raise ProtocolError(
+            f"header declares {len(declared)} array frame(s) but {len(frames) - 1} follow",
+            code="frame_count",
+        )
+    for entry, frame in zip(declared, frames[1:]):
+        if not (isinstance(entry, list) and len(entry) == 3):
+            raise ProtocolError("each 'arrays' entry must be [name, dtype, shape]")
+        name, dtype, shape = entry
+        spec = cls.ARRAYS.get(name)
+        if spec is None:
+            continue  # unknown extra array: tolerated, like unknown header fields
+        if dtype not in spec.dtypes:
+            raise ProtocolError(
+                f"array {name!r} has dtype {dtype!r}; allowed: {', '.join(spec.dtypes)}",
+                code="bad_dtype",
+            )
+        if not (
+            isinstance(shape, list)
+            and len(shape) == spec.ndim
+            and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in shape)
+        ):
+            raise ProtocolError(f"array {name!r} has an invalid shape {shape!r}")
+        dt = np.dtype(dtype)
+        expected = dt.itemsize * int(np.prod(shape, dtype=np.int64))
+        if _frame_len(frame) != expected:
+            raise ProtocolError(
+                f"array {name!r} declares shape {shape} ({expected} bytes) but its frame has "
+                f"{_frame_len(frame)} bytes",
+                code="bad_length",
+            )
+        if name == "stl":
+            kwargs[name] = bytes(frame)
+            continue
+        arr = np.frombuffer(frame, dtype=dt).reshape(shape)
+        if spec.finite and dt.kind == "f" and not np.isfinite(arr).all():
+            bad = np.flatnonzero(~np.isfinite(arr))
+            raise ProtocolError(
+                f"array {name!r} has non-finite values at indices {bad[:10].tolist()}",
+                code="non_finite",
+            )
+        if spec.nonnegative and arr.size and arr.min() < 0:
+            bad = np.flatnonzero(arr < 0)
+            raise ProtocolError(
+                f"array {name!r} has negative values at indices {bad[:10].tolist()}",
+                code="negative",
+            )
+        kwargs[name] = arr
+    msg = cls(**kwargs)
+    _validate_semantics(msg, max_triangles)
+    return msg
+
+
+def _validate_semantics(msg: Message, max_triangles: int) -> None:
+    """Cross-field checks: per-triangle arrays match the STL's triangle count."""
+    if isinstance(msg, Surface):
+        n = stl_triangle_count(msg.stl, max_triangles)
+        if msg.temperature is None:
+            raise ProtocolError("surface message lacks array 'temperature'", code="missing_field")
+        if msg.temperature.shape[0] != n:
+            raise ProtocolError(
+                f"surface.temperature has {msg.temperature.shape[0]} values for {n} triangles",
+                code="bad_length",
+            )
+    if isinstance(msg, Intensity) and msg.intensity is None:
+        raise ProtocolError("intensity message lacks array 'intensity'", code="missing_field")
+
+
+def messages_equal(a: Message, b: Message) -> bool:
+    """Bit-for-bit equality of two messages (arrays compared by bytes and dtype)."""
+    if type(a) is not type(b):
+        return False
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+            if x is None or y is None:
+                return False
+            xa, ya = np.asarray(x), np.asarray(y)
+            if xa.shape != ya.shape or xa.dtype.str != ya.dtype.str or xa.tobytes() != ya.tobytes():
+                return False
+        elif x != y:
+            return False
+    return True
+
+
+def stl_bytes_for(n_triangles: int) -> int:
+    """Size in bytes of a binary STL with ``n_triangles`` triangles."""
+    return 84 + TRIANGLE_BYTES * n_triangles
