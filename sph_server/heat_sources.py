@@ -1,0 +1,202 @@
+"""Absorbed laser intensity per triangle → heat source per particle (paper §4.1, eqs. 8–10).
+
+For every triangle ``s`` of the surface mesh whose absorbed intensity ``I_s`` (W/m²) is at
+or above the threshold (default 100 W/m², [Hu16] §4), a heat-source particle is put at the
+triangle's centroid with radius
+
+    r_s = sqrt(A_s / π),   A_s = ½ |a × b|                         (eq. 8)
+
+Every receiving SPH particle ``j`` with ``|x_j − c_s| < 2 r_s`` gets the specific power
+
+    q_j += (1/ρ_j) · I_s A_s / ζ_s   [W/kg],   ζ_s = Σ_j m_j/ρ_j = Σ_j V_j     (eqs. 9, 10)
+
+so that Σ_j m_j q_j = Σ_s I_s A_s over the kept sources exactly (up to rounding): the watts
+the ray tracer absorbed are the watts the particles receive.
+
+Booking, never silent loss
+--------------------------
+* A kept triangle with **no receiving particle within its reach** cannot deposit: its power
+  ``I_s A_s`` is returned as ``lost_W`` (the energy book adds it to the residual's terms).
+* **Reach.** The paper's reach 2 r_s assumes triangles whose vertices are surface particles
+  (Delaunay): the centroid then lies ~0.6 dx from its vertices and 2 r_s ≈ 0.8 dx reaches
+  them. A marching-cubes mesh lies ~dx/2 *outside* the outer particle centres and its
+  triangles are smaller than dx, so 2 r_s reaches nobody; ``min_reach`` (m) sets a lower
+  bound of the reach, ``reach_s = max(2 r_s, min_reach)`` — use about 1.5 dx–2 dx there.
+  ``min_reach = 0`` is the paper's rule exactly.
+* Triangles below the threshold (and zero-area triangles, which carry no power) are
+  skipped and counted; their power (≤ threshold × area) is reported as ``below_threshold_W``.
+* Only particles with ``can_receive`` set take part (not walls, not deleted ones).
+
+The distance test is strict (``<``, as the paper's "less than 2 r_s").
+
+In 2D scenes (x in the (x, z) plane, mass per unit depth) the caller maps the extruded
+strip to the plane and converts watts to watts per metre of depth before calling; this
+module only needs centroids in the same dimension as the particles.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+from scipy.spatial import cKDTree
+
+__all__ = ["DEFAULT_THRESHOLD_W_M2", "DepositResult", "triangle_centroids_areas", "deposit",
+           "accumulate_sources"]
+
+#: Intensity threshold below which a triangle is no heat source, W/m² ([Hu16] §4).
+DEFAULT_THRESHOLD_W_M2 = 100.0
+
+
+class DepositResult(NamedTuple):
+    """Power book of one call of :func:`deposit` (all in W)."""
+
+    deposited_W: float        #: Σ_j m_j q_j, equals Σ I_s A_s of the sources that reached particles
+    lost_W: float             #: Σ I_s A_s of kept triangles with no receiving particle in reach
+    below_threshold_W: float  #: Σ I_s A_s of the skipped triangles (I_s < threshold or A_s = 0)
+    n_kept: int               #: triangles at or above the threshold with A_s > 0
+    n_skipped: int            #: triangles below the threshold or of zero area
+    n_unreached: int          #: kept triangles that found no receiver (their power is lost_W)
+
+
+def triangle_centroids_areas(triangles):
+    """Centroids and areas of triangles (eq. 8's A_s = ½ |a × b|).
+
+    Parameters
+    ----------
+    triangles : (m, 3, 3) float64, m
+
+    Returns
+    -------
+    centroids : (m, 3) float64, m
+    areas : (m,) float64, m²
+    """
+    tri = np.asarray(triangles, dtype=np.float64)
+    if tri.ndim != 3 or tri.shape[1:] != (3, 3):
+        raise ValueError(f"triangles must have shape (m, 3, 3), got {tri.shape}")
+    a = tri[:, 1] - tri[:, 0]
+    b = tri[:, 2] - tri[:, 0]
+    return tri.mean(axis=1), 0.5 * np.linalg.norm(np.cross(a, b), axis=1)
+
+
+@njit(cache=True)
+def accumulate_sources(pair_src, pair_dst, power_s, m, rho, out_zeta, out_q):
+    """Eqs. 9–10 over (source, particle) pairs: ζ_s, then q_j = Σ_s P_s / (ρ_j ζ_s).
+
+    Parameters
+    ----------
+    pair_src : (k,) int64
+        Source index of each pair.
+    pair_dst : (k,) int64
+        Receiving particle index of each pair.
+    power_s : (n_src,) float64, W
+        I_s A_s of each source.
+    m : (n,) float64, kg
+    rho : (n,) float64, kg/m³
+    out_zeta : (n_src,) float64, m³, output
+        ζ_s = Σ_j m_j/ρ_j over the pairs of s; zero for sources without pairs.
+    out_q : (n,) float64, W/kg, output
+        Overwritten with the deposited specific power.
+    """
+    for s in range(out_zeta.shape[0]):
+        out_zeta[s] = 0.0
+    for j in range(out_q.shape[0]):
+        out_q[j] = 0.0
+    for k in range(pair_src.shape[0]):
+        j = pair_dst[k]
+        out_zeta[pair_src[k]] += m[j] / rho[j]
+    for k in range(pair_src.shape[0]):
+        s = pair_src[k]
+        j = pair_dst[k]
+        out_q[j] += power_s[s] / (rho[j] * out_zeta[s])
+
+
+def deposit(centroids, areas, intensity, x, m, rho, can_receive, out_q, *,
+            threshold=DEFAULT_THRESHOLD_W_M2, min_reach=0.0):
+    """Turn per-triangle absorbed intensity into W/kg per particle (eqs. 8–10 of [Hu16]).
+
+    Parameters
+    ----------
+    centroids : (n_tri, dim) float64, m
+        Triangle centroids (:func:`triangle_centroids_areas`), same dim as ``x``.
+    areas : (n_tri,) float64, m²
+    intensity : (n_tri,) float64, W/m², absorbed intensity from the ray tracer.
+    x : (n, dim) float64, m
+    m : (n,) float64, kg
+    rho : (n,) float64, kg/m³
+    can_receive : (n,) bool
+        True for particles that may take up laser power (not walls, not deleted).
+    out_q : (n,) float64, W/kg, output
+        Overwritten: 0 for particles outside every source's reach.
+    threshold : float, W/m²
+        Triangles with I_s < threshold are skipped (default 100 W/m²).
+    min_reach : float, m
+        Lower bound of the reach radius (module docstring); 0 = the paper's 2 r_s.
+
+    Returns
+    -------
+    DepositResult
+    """
+    centroids = np.ascontiguousarray(centroids, dtype=np.float64)
+    areas = np.asarray(areas, dtype=np.float64)
+    intensity = np.asarray(intensity, dtype=np.float64)
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    m = np.asarray(m, dtype=np.float64)
+    rho = np.asarray(rho, dtype=np.float64)
+    can_receive = np.asarray(can_receive)
+    n_tri = areas.shape[0]
+    n = x.shape[0]
+    if x.ndim != 2 or centroids.ndim != 2 or centroids.shape != (n_tri, x.shape[1]):
+        raise ValueError(f"centroids must have shape (n_tri, dim) = ({n_tri}, "
+                         f"{x.shape[1] if x.ndim == 2 else '?'}) like x, got {centroids.shape}")
+    if intensity.shape != (n_tri,):
+        raise ValueError(f"intensity must have shape ({n_tri},), got {intensity.shape}")
+    for name, arr in (("m", m), ("rho", rho), ("out_q", out_q)):
+        if np.shape(arr) != (n,):
+            raise ValueError(f"{name} must have shape ({n},), got {np.shape(arr)}")
+    if not (isinstance(out_q, np.ndarray) and out_q.dtype == np.float64):
+        raise ValueError("out_q must be a float64 numpy array")
+    if can_receive.shape != (n,) or can_receive.dtype != np.bool_:
+        raise ValueError(f"can_receive must be a ({n},) bool array")
+    if not (np.all(np.isfinite(intensity)) and np.all(np.isfinite(areas))
+            and np.all(np.isfinite(centroids))):
+        raise ValueError("intensity, areas and centroids must be finite")
+    if np.any(areas < 0):
+        raise ValueError("areas must be >= 0")
+    if not (np.isfinite(threshold) and threshold >= 0):
+        raise ValueError(f"threshold must be a finite intensity >= 0 W/m², got {threshold}")
+    if not (np.isfinite(min_reach) and min_reach >= 0):
+        raise ValueError(f"min_reach must be a finite length >= 0 m, got {min_reach}")
+    recv = np.flatnonzero(can_receive)
+    if not (np.all(m[recv] > 0) and np.all(rho[recv] > 0)
+            and np.all(np.isfinite(m[recv])) and np.all(np.isfinite(rho[recv]))):
+        raise ValueError("m and rho of receiving particles must be positive and finite")
+
+    power = intensity * areas
+    kept = (intensity >= threshold) & (areas > 0)
+    below_W = float(power[~kept].sum())
+    src = np.flatnonzero(kept)
+    reach = np.maximum(2.0 * np.sqrt(areas[src] / np.pi), min_reach)
+    reach = np.nextafter(reach, 0.0)  # cKDTree tests <=; the paper says "less than"
+
+    if recv.size and src.size:
+        lists = cKDTree(x[recv]).query_ball_point(centroids[src], reach, return_sorted=False)
+        counts = np.fromiter((len(lst) for lst in lists), dtype=np.int64, count=src.size)
+        dst = recv[np.concatenate([np.asarray(lst, dtype=np.int64) for lst in lists])]
+    else:
+        counts = np.zeros(src.size, dtype=np.int64)
+        dst = np.zeros(0, dtype=np.int64)
+    pair_src = np.repeat(np.arange(src.size, dtype=np.int64), counts)
+    zeta = np.empty(src.size)
+    accumulate_sources(pair_src, dst.astype(np.int64), power[src], m, rho, zeta, out_q)
+
+    reached = counts > 0
+    return DepositResult(
+        deposited_W=float(np.dot(m, out_q)),
+        lost_W=float(power[src[~reached]].sum()),
+        below_threshold_W=below_W,
+        n_kept=int(src.size),
+        n_skipped=int(n_tri - src.size),
+        n_unreached=int(np.count_nonzero(~reached)),
+    )
