@@ -22,7 +22,7 @@ import msgpack
 import numpy as np
 
 from .errors import LimitError, ProtocolError, VersionError
-from .stl import MAX_TRIANGLES, TRIANGLE_BYTES, stl_triangle_count
+from .stl import MAX_TRIANGLES, TRIANGLE_BYTES, decode_stl, stl_triangle_count
 
 PROTOCOL_VERSION = "1.0"
 PROTOCOL_MAJOR = int(PROTOCOL_VERSION.split(".")[0])
@@ -273,7 +273,11 @@ def encode(msg: Message) -> list[bytes | memoryview]:
         arrays.append([name, arr.dtype.str, list(arr.shape)])
         frames.append(memoryview(arr).cast("B") if arr.size else b"")
     header["arrays"] = arrays
-    return [msgpack.packb(header, use_bin_type=True)] + frames
+    try:
+        packed = msgpack.packb(header, use_bin_type=True)
+    except (OverflowError, TypeError, ValueError) as exc:
+        raise ProtocolError(f"{msg.TYPE} header cannot be encoded: {exc}") from None
+    return [packed] + frames
 
 
 # --------------------------------------------------------------------------------------------
@@ -405,6 +409,7 @@ def _validate_semantics(msg: Message, max_triangles: int) -> None:
     """Cross-field checks: per-triangle arrays match the STL's triangle count."""
     if isinstance(msg, Surface):
         n = stl_triangle_count(msg.stl, max_triangles)
+        decode_stl(msg.stl, max_triangles)  # finite coordinates, named triangle indices
         if msg.temperature is None:
             raise ProtocolError("surface message lacks array 'temperature'", code="missing_field")
         if msg.temperature.shape[0] != n:
