@@ -1,0 +1,220 @@
+"""Surface reconstruction (paper §4.3 Delaunay, and marching cubes of the colour function)
+against shapes with exact area and volume: flat plate, paraboloid crater, bottle-shaped
+keyhole with an undercut. Particles fill the shape on a lattice of spacing DX (each one
+standing for a cube DX**3), so the exact boundary of the particles' volume is the shape.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from sph_server.surface_detection import detect_surface
+from sph_server.surface_reconstruction import (cavity_volume_below, colour_on_grid,
+                                               contours_marching_squares, extrude_polyline,
+                                               mesh_area, polyline_sorted_x, reconstruct,
+                                               reconstruct_delaunay,
+                                               reconstruct_marching_cubes)
+
+from .particle_sets import csr_neighbours, lattice
+
+DX = 1.0e-5
+L = 40 * DX
+H = 28 * DX
+CX = CY = L / 2
+ROI_LO = np.array([4 * DX, 4 * DX, 2 * DX])
+ROI_HI = np.array([L - 4 * DX, L - 4 * DX, H + 3 * DX])
+ROI_AREA = (L - 8 * DX) ** 2
+
+R_P, D_P = 14 * DX, 10 * DX           # paraboloid crater radius and depth
+R_N, R_B, Z_B = 4 * DX, 8 * DX, H - 13 * DX   # bottle: neck radius, bulb radius, bulb centre
+
+
+def flat_in(p):
+    return p[:, 2] < H
+
+
+def parab_in(p):
+    r2 = (p[:, 0] - CX) ** 2 + (p[:, 1] - CY) ** 2
+    return p[:, 2] < np.where(r2 < R_P ** 2, H - D_P * (1 - r2 / R_P ** 2), H)
+
+
+def bottle_in(p):
+    r = np.hypot(p[:, 0] - CX, p[:, 1] - CY)
+    neck = (r < R_N) & (p[:, 2] > Z_B)
+    bulb = np.linalg.norm(p - [CX, CY, Z_B], axis=1) < R_B
+    return (p[:, 2] < H) & ~neck & ~bulb
+
+
+def exact_parab():
+    a = D_P / R_P ** 2
+    lateral = math.pi / (6 * a * a) * ((1 + 4 * a * a * R_P ** 2) ** 1.5 - 1)
+    return lateral + ROI_AREA - math.pi * R_P ** 2, math.pi * R_P ** 2 * D_P / 2
+
+
+def exact_bottle():
+    zs = math.sqrt(R_B ** 2 - R_N ** 2)        # neck meets the sphere zs above its centre
+    cap = R_B - zs                             # height of the sphere cap inside the neck
+    neck_len = H - Z_B - zs
+    volume = (4 / 3 * math.pi * R_B ** 3 + math.pi * R_N ** 2 * neck_len
+              - math.pi * cap ** 2 * (3 * R_B - cap) / 3)
+    area = (4 * math.pi * R_B ** 2 - 2 * math.pi * R_B * cap + 2 * math.pi * R_N * neck_len
+            + ROI_AREA - math.pi * R_N ** 2)
+    return area, volume
+
+
+SHAPES = {"flat": (flat_in, (ROI_AREA, 0.0)), "paraboloid": (parab_in, exact_parab()),
+          "bottle": (bottle_in, exact_bottle())}
+
+
+def particles(shape):
+    x = lattice([0, 0, 0], [L, L, H], DX)
+    return x[SHAPES[shape][0](x)]
+
+
+def surface_points(x):
+    s, idx = csr_neighbours(x, 2 * DX)
+    cand = np.all((x > ROI_LO) & (x < ROI_HI), axis=1)
+    surf, _ = detect_surface(x, s, idx, 2 * DX, math.radians(60), cand)
+    return x[surf]
+
+
+def temperature(x):
+    return 300.0 + 2e8 * (x[..., 2] - H) + 1e8 * x[..., 0]   # K, linear
+
+
+@pytest.fixture(scope="module", params=sorted(SHAPES))
+def shape_case(request):
+    x = particles(request.param)
+    return request.param, x, surface_points(x)
+
+
+@pytest.mark.validation
+def test_marching_cubes_area_volume(shape_case):
+    name, x, _ = shape_case
+    area_ex, vol_ex = SHAPES[name][1]
+    tri, tv = reconstruct_marching_cubes(x, np.full(len(x), DX ** 3), temperature(x),
+                                         1.2 * DX, DX / 2, ROI_LO, ROI_HI)
+    area = mesh_area(tri)
+    vol = cavity_volume_below(tri, H)
+    # measured: flat 1.0000 / paraboloid 0.992 / bottle 0.993 area ratio;
+    # volume ratio paraboloid 0.998, bottle 1.002
+    assert abs(area / area_ex - 1) < 0.02, (name, area / area_ex)
+    if vol_ex > 0:
+        assert abs(vol / vol_ex - 1) < 0.02, (name, vol / vol_ex)
+    else:
+        assert abs(vol) < 1e-3 * ROI_AREA * DX
+    # all normals out of the material: flat part faces +z, and the volume is positive
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    cen = tri.mean(axis=1)
+    far = np.hypot(cen[:, 0] - CX, cen[:, 1] - CY) > R_P + 2 * DX
+    assert np.all(n[far, 2] > 0)
+    # Shepard temperature: biased inwards by about |grad T| * dx at most
+    grad = math.hypot(2e8, 1e8)
+    assert np.max(np.abs(tv - temperature(cen))) < 1.5 * grad * DX
+
+
+@pytest.mark.validation
+def test_delaunay_area_volume_and_undercut_failure(shape_case):
+    name, x, pts = shape_case
+    area_ex, vol_ex = SHAPES[name][1]
+    tri, tv = reconstruct_delaunay(pts, temperature(pts))
+    # vertex temperatures are linear -> the vertex mean is the centroid value exactly
+    np.testing.assert_allclose(tv, temperature(tri.mean(axis=1)), rtol=1e-12)
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    assert np.all(n[:, 2] > 0)
+    z_top = H - DX / 2        # vertices are particle centres, dx/2 under the boundary
+    area = mesh_area(tri)
+    vol = cavity_volume_below(tri, z_top)
+    if name == "bottle":
+        # the paper's method cannot represent the undercut: measured V ratio 0.44, A 0.81
+        assert vol / vol_ex < 0.6, vol / vol_ex
+        assert area / area_ex < 0.9, area / area_ex
+    else:
+        # the mesh spans the hull of the surface particle centres, dx/2 short of the ROI
+        # per side; lattice stair steps on the crater wall add zigzag area (measured +4.1 %)
+        area_hull = area_ex - (ROI_AREA - (L - 9 * DX) ** 2)
+        tol = 1e-9 if name == "flat" else 0.06
+        assert abs(area / area_hull - 1) < tol, (name, area / area_hull)
+        if vol_ex > 0:   # measured 0.998
+            assert abs(vol / vol_ex - 1) < 0.03, vol / vol_ex
+        else:
+            assert abs(vol) < 1e-9 * ROI_AREA * DX
+
+
+def test_marching_cubes_keeps_undercut_geometry():
+    """The bottle's bulb is wider than its neck: the mesh has points under the overhang,
+    at radius > neck radius and depth below the neck, that a graph z(x, y) cannot have."""
+    x = particles("bottle")
+    tri, _ = reconstruct(method="marching_cubes", x=x, volume=np.full(len(x), DX ** 3),
+                         values=np.zeros(len(x)), h=1.2 * DX, spacing=DX / 2,
+                         roi_lo=ROI_LO, roi_hi=ROI_HI)
+    v = tri.reshape(-1, 3)
+    r = np.hypot(v[:, 0] - CX, v[:, 1] - CY)
+    widest = r[v[:, 2] < H - 2 * DX].max()
+    assert abs(widest - R_B) < 0.5 * DX, widest / DX
+    # deepest point: bottom of the bulb
+    assert abs(v[:, 2].min() - (Z_B - R_B)) < 0.5 * DX
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_colour_kernel_partition_of_unity_and_py_func(dim):
+    """c = 1 deep inside a filled lattice (kernel normalisation), numba == py_func.
+    The lattice sum of M4 differs from 1 by 0.43 % (3D) at h = 1.3 dx, 1e-4 at h = 2 dx."""
+    x = lattice([0] * dim, [14 * DX] * dim, DX)
+    origin = np.full(dim, 6 * DX)
+    shape = np.full(dim, 3, dtype=np.int64)
+    for hfac, tol in ((1.3, 6e-3), (2.0, 2e-4)):
+        c = np.empty(3 ** dim)
+        colour_on_grid(x, np.full(len(x), DX ** dim), hfac * DX, origin, DX / 2, shape, c)
+        np.testing.assert_allclose(c, 1.0, atol=tol)
+    c2 = np.empty(3 ** dim)
+    colour_on_grid.py_func(x, np.full(len(x), DX ** dim), 2.0 * DX, origin, DX / 2, shape, c2)
+    np.testing.assert_allclose(c, c2, rtol=1e-12)
+
+
+def parab2d_in(p, r=14 * DX, d=10 * DX):
+    return p[:, 1] < np.where(np.abs(p[:, 0] - CX) < r, H - d * (1 - ((p[:, 0] - CX) / r) ** 2), H)
+
+
+def test_2d_polyline_methods_and_extrusion():
+    """2D parabolic crater z = H - D (1 - x^2/R^2): cavity area 4RD/3, both 2D methods."""
+    x = lattice([0, 0], [L, H], DX)
+    x = x[parab2d_in(x)]
+    exact_cavity = 4 * 14 * DX * 10 * DX / 3
+    width = 3 * DX
+    lo, hi = np.array([4 * DX, 2 * DX]), np.array([L - 4 * DX, H + 3 * DX])
+
+    pieces = contours_marching_squares(x, np.full(len(x), DX ** 2), x[:, 0], 1.2 * DX,
+                                       DX / 2, lo, hi)
+    assert len(pieces) == 1
+    poly, seg_val = pieces[0]
+    tri, tv = extrude_polyline(poly, seg_val, width)
+    assert tri.shape == (2 * (len(poly) - 1), 3, 3)
+    length = np.sum(np.linalg.norm(np.diff(poly, axis=0), axis=1))
+    assert mesh_area(tri) == pytest.approx(length * width, rel=1e-12)
+    assert cavity_volume_below(tri, H) / width == pytest.approx(exact_cavity, rel=0.02)
+    np.testing.assert_allclose(tv, tri.mean(axis=1)[:, 0], atol=0.5 * DX)  # value = x
+
+    s, idx = csr_neighbours(x, 2 * DX)
+    cand = np.all((x > lo) & (x < hi), axis=1)
+    surf, _ = detect_surface(x, s, idx, 2 * DX, math.radians(60), cand)
+    poly, seg_val = polyline_sorted_x(x[surf], x[surf, 0])
+    tri, _ = extrude_polyline(poly, seg_val, width)
+    assert cavity_volume_below(tri, H - DX / 2) / width == pytest.approx(exact_cavity, rel=0.03)
+
+
+def test_empty_and_bad_input():
+    x = particles("flat")
+    above = np.array([0, 0, 10 * DX]) + ROI_LO
+    tri, tv = reconstruct_marching_cubes(x, np.full(len(x), DX ** 3), np.zeros(len(x)),
+                                         1.2 * DX, DX / 2, ROI_LO + [0, 0, H], ROI_HI + above)
+    assert tri.shape == (0, 3, 3) and tv.shape == (0,)
+    with pytest.raises(ValueError, match="at least 3"):
+        reconstruct_delaunay(np.zeros((5, 3)), np.zeros(5))
+    with pytest.raises(ValueError, match="roi"):
+        reconstruct_marching_cubes(x, np.ones(len(x)), np.zeros(len(x)), DX, DX, ROI_HI, ROI_LO)
+    with pytest.raises(ValueError, match="unknown reconstruction method"):
+        reconstruct("alpha_shape", points=x, values=np.zeros(len(x)))
+    with pytest.raises(ValueError, match="values"):
+        reconstruct_delaunay(x, np.zeros(3))
