@@ -47,7 +47,7 @@ ENGINES = ("embree", "numpy")
 #: A triangle with area <= ZERO_AREA_REL * extent² is degenerate (zero area).
 ZERO_AREA_REL = 1e-14
 #: Reflected rays start this fraction of the mesh extent off the surface (float32 Embree).
-OFFSET_REL = 1e-6 * 16.0
+OFFSET_REL = 2e-6  # about 64 float32 ulps of the scaled (|x| <= 0.5) coordinates
 
 # Indices into the kernel's ``stats`` (float64) accumulator: Kahan sum and compensation.
 _ESC, _ESC_C, _CUT, _CUT_C, _MAX, _MAX_C = range(6)
