@@ -139,3 +139,30 @@ def test_bad_input_messages():
         deposit(cen, np.ones(1), np.array([np.nan]), *args[3:])
     with pytest.raises(ValueError, match="centroids"):
         deposit(np.zeros((1, 2)), *args[1:])
+
+
+def test_marching_cubes_mesh_needs_min_reach():
+    """Documented pitfall: a marching-cubes mesh lies dx/2 outside the particle centres with
+    triangles smaller than dx, so the paper's reach 2 r_s finds nobody and all power is
+    booked lost; with min_reach = 1.5 dx every watt reaches the top layers."""
+    from sph_server.surface_reconstruction import reconstruct_marching_cubes
+
+    from .particle_sets import lattice
+
+    dx = 1e-5
+    x = lattice([0, 0, 0], [16 * dx, 16 * dx, 6 * dx], dx)
+    vol = np.full(len(x), dx ** 3)
+    tri, _ = reconstruct_marching_cubes(x, vol, np.zeros(len(x)), 1.2 * dx, dx / 2,
+                                        [3 * dx, 3 * dx, 2 * dx], [13 * dx, 13 * dx, 8 * dx])
+    cen, area = triangle_centroids_areas(tri)
+    inten = np.full(len(tri), 1e9)
+    m, rho = vol * 7000.0, np.full(len(x), 7000.0)
+    q = np.empty(len(x))
+    res0 = deposit(cen, area, inten, x, m, rho, np.ones(len(x), bool), q)
+    assert res0.deposited_W == 0.0
+    assert res0.lost_W == pytest.approx(1e9 * area.sum(), rel=1e-12)
+    res = deposit(cen, area, inten, x, m, rho, np.ones(len(x), bool), q, min_reach=1.5 * dx)
+    assert res.lost_W == 0.0 and res.n_unreached == 0
+    assert res.deposited_W == pytest.approx(1e9 * area.sum(), rel=1e-12)
+    assert area.sum() == pytest.approx((10 * dx) ** 2, rel=1e-3)   # measured +5.8e-5
+    assert np.all(q[x[:, 2] < 4 * dx] == 0.0)      # only the top layers are heated
