@@ -1,0 +1,181 @@
+"""The server answers bad input with `error` and keeps serving (R5, R7, R8, R10, R14)."""
+
+import threading
+import time
+
+import msgpack
+import numpy as np
+import pytest
+import zmq
+
+from protocol.messages import (
+    HARD_CAP_BYTES, MAX_MESSAGE_BYTES, Error, Hello, Intensity, Surface, Welcome, decode, encode,
+)
+from protocol.stl import encode_stl
+from protocol.transport import Endpoint
+from sph_server.coupling import CouplingError, ExchangeServer
+
+pytestmark = pytest.mark.timeout(60)
+
+WELCOME = {"scene": "unit", "material": "iron", "optics": {"kind": "constant", "absorptivity": 0.5},
+           "beam": {}, "tracer": {"n_rays": 10}}
+
+
+def _raw_dealer(address):
+    s = zmq.Context.instance().socket(zmq.DEALER)
+    s.setsockopt(zmq.LINGER, 0)
+    s.setsockopt(zmq.RCVTIMEO, 3000)
+    s.connect(address)
+    return s
+
+
+def _recv_non_heartbeat(sock):
+    while True:
+        msg = decode(sock.recv_multipart())
+        if msg.TYPE != "heartbeat":
+            return msg
+
+
+@pytest.fixture
+def server():
+    srv = ExchangeServer(WELCOME, "tcp://127.0.0.1:0", peer_timeout_s=2.0, client_wait_s=20)
+    yield srv
+    srv.close()
+
+
+def _serve_one(srv, n=3, result=None):
+    stl = encode_stl(np.random.default_rng(0).random((n, 3, 3)))
+    def run():
+        try:
+            result["r"] = srv.exchange(7, 1e-4, stl, np.full(n, 300.0), {"power_W": 100.0})
+        except Exception as exc:  # noqa: BLE001 - handed to the test thread
+            result["r"] = exc
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    return th
+
+
+def test_default_bind_is_loopback_and_remote_needs_a_flag():
+    with pytest.raises(CouplingError, match="not a loopback address"):
+        ExchangeServer(WELCOME, "tcp://0.0.0.0:0")
+    srv = ExchangeServer(WELCOME, "tcp://127.0.0.1:0")
+    try:
+        assert srv.address.startswith("tcp://127.0.0.1:")
+    finally:
+        srv.close()
+
+
+def test_garbage_then_valid_session(server):
+    result = {}
+    th = _serve_one(server, result=result)
+    s = _raw_dealer(server.address)
+    bad_inputs = [
+        [b"garbage \x00\xff"],
+        [b"\xdd\xff\xff\xff\xff"],
+        [msgpack.packb({"type": "hello", "v": "2.0", "role": "raytracer", "name": "", "capabilities": {}})],
+        [msgpack.packb({"type": "warp", "v": "1.0"})],
+        [msgpack.packb({"type": "intensity", "v": "1.0"})],
+        [msgpack.packb({"type": "hello", "v": "1.0", "role": msgpack.ExtType(1, b"x"), "name": "", "capabilities": {}})],
+    ]
+    codes = []
+    for frames in bad_inputs:
+        s.send_multipart(frames)
+        reply = _recv_non_heartbeat(s)
+        assert isinstance(reply, Error)
+        codes.append(reply.code)
+    assert codes[2] == "version_mismatch" and codes[3] == "unknown_type"
+    # a valid client afterwards is served normally
+    s.send_multipart(encode(Hello(role="raytracer", name="t")))
+    w = _recv_non_heartbeat(s)
+    assert isinstance(w, Welcome) and w.optics["absorptivity"] == 0.5
+    surf = _recv_non_heartbeat(s)
+    assert isinstance(surf, Surface) and surf.step == 7
+    # wrong step: error, and the pending surface again
+    s.send_multipart(encode(Intensity(session_id=w.session_id, step=6, intensity=np.zeros(3, np.float32))))
+    assert _recv_non_heartbeat(s).code == "stale_step"
+    assert _recv_non_heartbeat(s).step == 7
+    # wrong length: error naming it
+    s.send_multipart(encode(Intensity(session_id=w.session_id, step=7, intensity=np.zeros(2, np.float32))))
+    err = _recv_non_heartbeat(s)
+    assert err.code == "bad_length" and "2 values for 3 triangles" in err.message
+    assert _recv_non_heartbeat(s).step == 7
+    s.send_multipart(encode(Intensity(session_id=w.session_id, step=7, absorbed_W=1.0,
+                                      intensity=np.arange(3, dtype=np.float32))))
+    th.join(10)
+    r = result["r"]
+    assert r.step == 7 and r.intensity.tolist() == [0.0, 1.0, 2.0]
+    s.close()
+
+
+def test_message_between_app_limit_and_hard_cap_gets_error(server):
+    s = _raw_dealer(server.address)
+    s.send_multipart([msgpack.packb({"type": "hello", "v": "1.0"}), bytes(MAX_MESSAGE_BYTES + 10)])
+    reply = _recv_non_heartbeat(s)
+    assert reply.code == "over_limit" and str(MAX_MESSAGE_BYTES) in reply.message
+    s.close()
+
+
+def test_frame_over_hard_cap_drops_connection_but_server_lives(server):
+    s = _raw_dealer(server.address)
+    s.send_multipart([b"x", bytes(HARD_CAP_BYTES + 1)])
+    s.setsockopt(zmq.RCVTIMEO, 1500)
+    with pytest.raises(zmq.Again):
+        while True:
+            if decode(s.recv_multipart()).TYPE != "heartbeat":
+                break
+    s.close()
+    s2 = _raw_dealer(server.address)
+    s2.send_multipart([b"bad"])
+    assert isinstance(_recv_non_heartbeat(s2), Error)
+    s2.close()
+
+
+def test_replaced_client_gets_stale_session_and_new_one_gets_pending(server):
+    result = {}
+    th = _serve_one(server, result=result)
+    a = _raw_dealer(server.address)
+    a.send_multipart(encode(Hello(role="raytracer")))
+    wa = _recv_non_heartbeat(a)
+    assert _recv_non_heartbeat(a).step == 7
+    b = _raw_dealer(server.address)
+    b.send_multipart(encode(Hello(role="raytracer")))
+    wb = _recv_non_heartbeat(b)
+    assert _recv_non_heartbeat(b).step == 7  # pending surface re-sent to the new client
+    a.send_multipart(encode(Intensity(session_id=wa.session_id, step=7, intensity=np.ones(3, np.float32))))
+    assert _recv_non_heartbeat(a).code == "stale_session"
+    b.send_multipart(encode(Intensity(session_id=wb.session_id, step=7, intensity=np.full(3, 2, np.float32))))
+    th.join(10)
+    assert result["r"].intensity.tolist() == [2.0, 2.0, 2.0] and result["r"].clients_seen == 2
+    a.close(); b.close()
+
+
+def test_dead_client_is_noticed_and_surface_stays_pending(server):
+    result = {}
+    th = _serve_one(server, result=result)
+    a = _raw_dealer(server.address)
+    a.send_multipart(encode(Hello(role="raytracer")))
+    _recv_non_heartbeat(a); _recv_non_heartbeat(a)
+    a.close()  # dies silently
+    time.sleep(2.6)  # > peer_timeout_s = 2
+    assert server.client is None
+    b = _raw_dealer(server.address)
+    b.send_multipart(encode(Hello(role="raytracer")))
+    wb = _recv_non_heartbeat(b)
+    assert _recv_non_heartbeat(b).step == 7
+    b.send_multipart(encode(Intensity(session_id=wb.session_id, step=7, intensity=np.ones(3, np.float32))))
+    th.join(10)
+    assert result["r"].step == 7
+    b.close()
+
+
+def test_client_endpoint_heartbeats_keep_peer_alive():
+    srv = Endpoint("server", "tcp://127.0.0.1:0", heartbeat_s=0.1)
+    cli = Endpoint("client", srv.address, heartbeat_s=0.1)
+    try:
+        cli.send(Hello(role="raytracer"))
+        peer, msg = srv.recv(5)
+        srv.watch(peer)
+        time.sleep(0.5)
+        assert srv.peer_age(peer) < 0.35 and cli.peer_age() < 0.35
+    finally:
+        cli.close(); srv.close()
