@@ -236,8 +236,8 @@ def surface_state(q_s, area, mat, p_ambient):
         raise ValueError("surface_state: area must be finite and > 0 (m²)")
     q, A = np.broadcast_arrays(q, A)
     shape = q.shape
-    qf = np.ascontiguousarray(q.ravel())
-    Af = np.ascontiguousarray(A.ravel())
+    qf = np.array(q, dtype=np.float64).ravel()   # copies: broadcast views are read-only
+    Af = np.array(A, dtype=np.float64).ravel()
     rp = recoil_params(mat, p_ambient)
     T = np.empty(qf.size)
     p = np.empty(qf.size)
