@@ -189,3 +189,17 @@ def test_increment_form_gives_absorbed_power_independent_of_dt():
             Qs_eq4.append(evaporation_power(h, np.array([m]), dt, params)[0])
         assert np.allclose(Qs_inc, P, rtol=1e-6)
         assert np.allclose(Qs_eq4, P * np.arange(1, 6) + 1.0 * m / dt, rtol=1e-6)
+
+
+def test_safeguard_needed_where_plain_newton_from_T_v_fails():
+    """Issue 5: plain Newton (eqs. 6-7) from T_v leaves T > 0 at q >= 3e10 W/m² for iron;
+    the safeguarded solver still returns the bracketed root."""
+    from sph_server.recoil import eq5
+    rp = recoil_params(FE, P_ATM)
+    for q in (3e10, 1e11, 1e12):
+        b = rp[3] * q
+        f, df = eq5(FE.T_vap, b, rp)
+        assert FE.T_vap - f / df <= 0.0          # the first plain Newton step is unphysical
+        T_s, _, conv = surface_state(np.array([q]), 1.0, FE, P_ATM)
+        ref = smallest_root_by_scan(q / FE.H_v, FE, P_ATM)
+        assert conv[0] and T_s[0] == pytest.approx(ref, rel=1e-9)
