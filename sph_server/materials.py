@@ -53,8 +53,7 @@ import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from types import MappingProxyType
-from typing import Mapping
+from typing import Iterator, Mapping
 
 __all__ = ["Material", "MaterialError", "load_material", "MAX_TABLE", "DATA_DIR"]
 
@@ -86,6 +85,28 @@ _PROPERTIES: dict[str, tuple[str, ...]] = {
 _POSITIVE = {"rho_s", "rho_l", "c_s", "c_l", "k_s", "k_l", "T_solidus", "T_liquidus",
              "T_vap", "H_f", "H_v", "m_v", "sigma_m", "mu_l", "E", "alpha_lin"}
 _TOP_LEVEL = {"name", "optics_table"} | set(_PROPERTIES)
+
+
+class Sources(Mapping):
+    """Read-only, picklable ``{property: source}`` mapping (a run must pickle for Dask)."""
+
+    def __init__(self, items):
+        self._d = dict(items)
+
+    def __getitem__(self, key: str) -> str:
+        return self._d[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._d)
+
+    def __len__(self) -> int:
+        return len(self._d)
+
+    def __hash__(self) -> int:
+        return hash(tuple(sorted(self._d.items())))
+
+    def __repr__(self) -> str:
+        return f"Sources({self._d!r})"
 
 
 class MaterialError(ValueError):
@@ -296,5 +317,5 @@ def load_material(name_or_path: str | Path) -> Material:
         T_solidus=T_sol, T_liquidus=T_liq, T_vap=T_vap, H_f=vals["H_f"], H_v=vals["H_v"],
         m_v=vals["m_v"], sigma_m=vals["sigma_m"], dsigma_dT=vals["dsigma_dT"],
         mu_l=vals["mu_l"], E=vals["E"], nu=vals["nu"], alpha_lin=vals["alpha_lin"],
-        optics_table=doc["optics_table"], sources=MappingProxyType(sources), path=str(path),
+        optics_table=doc["optics_table"], sources=Sources(sources), path=str(path),
     )

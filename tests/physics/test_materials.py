@@ -99,3 +99,15 @@ def test_bad_user_file_is_an_error_naming_key_and_file(tmp_path, edit, words):
 def test_unknown_shipped_name_lists_the_known_ones():
     with pytest.raises(MaterialError, match="iron"):
         load_material("unobtainium")
+
+
+def test_material_is_frozen_hashable_and_picklable():
+    import dataclasses
+    import pickle
+    fe = load_material("iron")
+    assert pickle.loads(pickle.dumps(fe)) == fe
+    assert hash(fe) == hash(load_material("iron"))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fe.c_s = 1.0
+    with pytest.raises(TypeError):
+        fe.sources["c_s"] = "x"
