@@ -1,0 +1,104 @@
+"""Solid walls for the melt: dummy particles with extrapolated pressure (Adami et al. 2012).
+
+Every boundary particle ``w`` (a wall, or a solid particle that does not move) takes
+from its mobile (liquid) neighbours ``f``:
+
+* pressure [Adami12, eq. (27)]:
+  ``p_w = (sum_f p_f W_wf + (g - a_w) . sum_f rho_f (x_w - x_f) W_wf) / sum_f W_wf``
+  (fixed walls: ``a_w = 0``), so that the pressure gradient at the wall balances the
+  fluid's weight — this is what holds a hydrostatic column at rest;
+* density from the inverse equation of state of ``p_w`` [Adami12, eq. (28)];
+* velocity for the viscous terms [Adami12, eq. (23)]:
+  no-slip ``v_visc_w = 2 v_w - sum_f v_f W_wf / sum_f W_wf``; free-slip ``v_visc_w = ṽ_w``
+  (the extrapolated fluid velocity itself, so the wall exerts no shear).
+
+A boundary particle with no liquid neighbour keeps ``p = p_bg``, ``rho_eff = rho0``,
+``v_visc = v``.  Penetration is prevented by the repulsive pressure the wall acquires
+as the liquid approaches it (its density rises with p_w).
+
+[Adami12] S. Adami, X.Y. Hu, N.A. Adams, J. Comput. Phys. 231 (2012) 7057.
+"""
+
+from __future__ import annotations
+
+from numba import njit, prange
+
+from sph_server.kernels import kernel_w
+from sph_server.wcsph import tait_density
+
+
+@njit(cache=True, parallel=True)
+def extrapolate_boundary(x, v, rho, p, mobile, nbr_start, nbr_idx, h, kernel, sigma,
+                         gravity, rho0, B, gamma, p_bg, no_slip,
+                         out_p, out_rho_eff, out_v_visc):
+    """Adami pressure, density and viscous velocity of every boundary particle.
+
+    Parameters
+    ----------
+    x : (n, dim) float64, m;  v : (n, dim) float64, m/s;  rho : (n,) float64, kg/m^3.
+    p : (n,) float64, Pa — Tait pressure of the mobile particles (read).
+    mobile : (n,) int8 — 1 liquid, 0 boundary.
+    nbr_start : (n+1,) int64;  nbr_idx : (nnz,) int32.
+    h : float, m;  kernel : int;  sigma : float.
+    gravity : (dim,) float64, m/s^2;  rho0 : kg/m^3;  B : Pa;  gamma : -;  p_bg : Pa.
+    no_slip : bool.
+    out_p : (n,) float64, Pa — written for boundary particles (may alias p).
+    out_rho_eff : (n,) float64 — rho for mobile, Adami density for boundary particles.
+    out_v_visc : (n, dim) float64 — v for mobile, viscous wall velocity for boundary.
+    """
+    n, dim = x.shape
+    r2max = 4.0 * h * h
+    for i in prange(n):
+        if mobile[i]:
+            out_rho_eff[i] = rho[i]
+            for d in range(dim):
+                out_v_visc[i, d] = v[i, d]
+            continue
+        wsum = 0.0
+        psum = 0.0
+        gsum = 0.0
+        vs0 = 0.0
+        vs1 = 0.0
+        vs2 = 0.0
+        for kk in range(nbr_start[i], nbr_start[i + 1]):
+            j = nbr_idx[kk]
+            if not mobile[j]:
+                continue
+            r2 = 0.0
+            gdot = 0.0
+            for d in range(dim):
+                dd = x[i, d] - x[j, d]
+                r2 += dd * dd
+                gdot += gravity[d] * dd
+            if r2 >= r2max:
+                continue
+            w = kernel_w(r2 ** 0.5, h, sigma, kernel)
+            wsum += w
+            psum += p[j] * w
+            gsum += rho[j] * gdot * w
+            vs0 += v[j, 0] * w
+            vs1 += v[j, 1] * w
+            if dim == 3:
+                vs2 += v[j, 2] * w
+        if wsum > 0.0:
+            pw = (psum + gsum) / wsum
+            out_p[i] = pw
+            out_rho_eff[i] = tait_density(pw, rho0, B, gamma, p_bg)
+            vs0 /= wsum
+            vs1 /= wsum
+            vs2 /= wsum
+            if no_slip:
+                out_v_visc[i, 0] = 2.0 * v[i, 0] - vs0
+                out_v_visc[i, 1] = 2.0 * v[i, 1] - vs1
+                if dim == 3:
+                    out_v_visc[i, 2] = 2.0 * v[i, 2] - vs2
+            else:
+                out_v_visc[i, 0] = vs0
+                out_v_visc[i, 1] = vs1
+                if dim == 3:
+                    out_v_visc[i, 2] = vs2
+        else:
+            out_p[i] = p_bg
+            out_rho_eff[i] = rho0
+            for d in range(dim):
+                out_v_visc[i, d] = v[i, d]

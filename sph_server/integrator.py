@@ -1,0 +1,96 @@
+"""Time stepping: velocity Verlet with a predicted rate evaluation, adaptive dt, rejection.
+
+One rate evaluation per step ("kick-drift-kick" in velocity-Verlet form, e.g.
+[Monaghan05] sect. 8 / the DualSPHysics "Verlet" with the trapezoid for the scalars):
+
+    x^{n+1}  = x^n + dt v^n + dt^2/2 a^n
+    v*       = v^n + dt a^n,  rho* = rho^n + dt drho^n,  h* = h^n + dt dh^n   (predict)
+    (a, drho, dh)^{n+1} = rates(x^{n+1}, v*, rho*, h*)
+    v^{n+1}  = v^n + dt/2 (a^n + a^{n+1})                                    (correct)
+    rho^{n+1} = rho^n + dt/2 (drho^n + drho^{n+1}),  h^{n+1} likewise
+
+Positions and velocities are the velocity-Verlet pair (second order, time-reversible
+for velocity-independent forces); density and enthalpy use the trapezoidal rule with
+the predicted state, second order.  The rates at n+1 are kept for the next step, so a
+checkpoint holds them (bit-for-bit resume).
+
+dt limits (``reference/physics_data.md`` sect. 5):
+acoustic ``cfl h / (c0 + |v|max)`` [Monaghan92], force ``force_factor sqrt(h/|a|max)``
+[Monaghan92], viscous ``viscous_factor h^2/nu`` [Morris97], diffusion
+``diffusion_factor h^2 / alpha_max`` [CM99], plus any registered term's own limit.
+
+[Monaghan92] J.J. Monaghan, Annu. Rev. Astron. Astrophys. 30 (1992) 543.
+[Monaghan05] J.J. Monaghan, Rep. Prog. Phys. 68 (2005) 1703.
+[Morris97] J.P. Morris et al., J. Comput. Phys. 136 (1997) 214.
+[CM99] P.W. Cleary, J.J. Monaghan, J. Comput. Phys. 148 (1999) 227.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+
+class SolverError(RuntimeError):
+    """The time integration cannot continue (message names the limit and the field)."""
+
+
+def select_dt(limits: dict) -> tuple[float, str]:
+    """Smallest of ``limits`` (name -> dt in s); returns ``(dt, name)``.
+
+    Non-finite or non-positive entries other than +inf raise :class:`SolverError`
+    naming the limit.
+    """
+    best_name, best = "none", math.inf
+    for name, dt in limits.items():
+        if math.isnan(dt) or dt <= 0.0:
+            raise SolverError(f"time-step limit '{name}' is {dt!r}: the state is not finite "
+                              "or a parameter is zero")
+        if dt < best:
+            best, best_name = dt, name
+    return best, best_name
+
+
+@njit(cache=True, parallel=True)
+def predict(x, v, rho, h, a, drho, dh, mobile, heat_free, dt):
+    """In place: x += dt v + dt^2/2 a; v += dt a; rho += dt drho (mobile); h += dt dh (free).
+
+    x, v, a : (n, dim) float64 (m, m/s, m/s^2); rho, drho : (n,) float64; h, dh : (n,)
+    float64 (J/kg, W/kg); mobile, heat_free : (n,) int8; dt : float, s.
+    h and dh may be empty (no thermal state).
+    """
+    n, dim = x.shape
+    half = 0.5 * dt * dt
+    for i in prange(n):
+        if mobile[i]:
+            for d in range(dim):
+                x[i, d] += dt * v[i, d] + half * a[i, d]
+                v[i, d] += dt * a[i, d]
+            rho[i] += dt * drho[i]
+        if h.shape[0] > 0 and heat_free[i]:
+            h[i] += dt * dh[i]
+
+
+@njit(cache=True, parallel=True)
+def correct(v, rho, h, v0, rho0, h0, a0, drho0, dh0, a1, drho1, dh1, mobile, heat_free, dt):
+    """In place: v = v0 + dt/2 (a0 + a1), rho, h likewise (trapezoid)."""
+    n, dim = v.shape
+    hdt = 0.5 * dt
+    for i in prange(n):
+        if mobile[i]:
+            for d in range(dim):
+                v[i, d] = v0[i, d] + hdt * (a0[i, d] + a1[i, d])
+            rho[i] = rho0[i] + hdt * (drho0[i] + drho1[i])
+        if h.shape[0] > 0 and heat_free[i]:
+            h[i] = h0[i] + hdt * (dh0[i] + dh1[i])
+
+
+@njit(cache=True)
+def first_nonfinite(a):
+    """Index of the first non-finite entry of a flat float array, or -1."""
+    for i in range(a.shape[0]):
+        if not np.isfinite(a[i]):
+            return i
+    return -1

@@ -1,0 +1,260 @@
+"""Neighbour search: a cell-list builder (numba, parallel) and a brute-force reference.
+
+The list is CSR (``docs/internals.md``): ``nbr_start : (n+1,) int64`` and
+``nbr_idx : (nnz,) int32``; the neighbours of ``i`` are
+``nbr_idx[nbr_start[i]:nbr_start[i+1]]`` — every ``j != i`` with
+``|x_i - x_j| < radius``.  The solver builds the list with ``radius = 2h + skin`` and
+reuses it while no particle has moved more than ``skin / 2`` since the build
+(Verlet 1967): every pair within ``2h`` at a later step is then still in the list.
+
+Cells have edge ``>= radius``, so neighbours of a particle lie in its own and the
+``3^dim`` adjacent cells.  The build is two passes over particles (count, fill), each
+parallel over the destination ``i`` that writes only its own row, so the result is
+deterministic and independent of the thread count.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(cache=True)
+def _cell_grid(x, radius, max_cells):
+    """Grid origin (3,), cell edge and cells per axis (3,) int64 for positions x (n, dim)."""
+    n, dim = x.shape
+    lo = np.zeros(3)
+    hi = np.zeros(3)
+    for d in range(dim):
+        lo[d] = x[0, d]
+        hi[d] = x[0, d]
+    for i in range(n):
+        for d in range(dim):
+            v = x[i, d]
+            if v < lo[d]:
+                lo[d] = v
+            if v > hi[d]:
+                hi[d] = v
+    edge = radius
+    ncell = np.ones(3, dtype=np.int64)
+    while True:
+        total = 1
+        for d in range(dim):
+            ncell[d] = int((hi[d] - lo[d]) / edge) + 1
+            total *= ncell[d]
+        if total <= max_cells:
+            break
+        # Sparse or huge domains: larger cells keep memory bounded and stay correct
+        # (edge >= radius still holds).
+        edge *= 1.5
+    return lo, edge, ncell
+
+
+@njit(cache=True)
+def cell_keys(x, radius, max_cells, out_keys):
+    """Linear cell index of every particle; returns (origin (3,), edge m, ncell (3,) int64).
+
+    Parameters
+    ----------
+    x : (n, dim) float64, m.
+    radius : float, m — search radius (cell edge lower bound).
+    max_cells : int — upper bound on the number of cells.
+    out_keys : (n,) int64 — written with the cell index (x fastest).
+    """
+    n, dim = x.shape
+    lo, edge, ncell = _cell_grid(x, radius, max_cells)
+    for i in range(n):
+        key = 0
+        stride = 1
+        for d in range(dim):
+            c = int((x[i, d] - lo[d]) / edge)
+            if c >= ncell[d]:
+                c = ncell[d] - 1
+            key += c * stride
+            stride *= ncell[d]
+        out_keys[i] = key
+    return lo, edge, ncell
+
+
+@njit(cache=True)
+def _bin_particles(keys, ncell_total, cell_start, cell_particles):
+    """Counting sort of particles by cell: cell_start (ncell+1,), cell_particles (n,)."""
+    n = keys.shape[0]
+    cell_start[:] = 0
+    for i in range(n):
+        cell_start[keys[i] + 1] += 1
+    for c in range(ncell_total):
+        cell_start[c + 1] += cell_start[c]
+    fill = cell_start[:-1].copy()
+    for i in range(n):
+        c = keys[i]
+        cell_particles[fill[c]] = i
+        fill[c] += 1
+
+
+@njit(cache=True)
+def _scan_row(i, x, r2max, lo, edge, ncell, cell_start, cell_particles, out_idx, pos, write):
+    """Count (write=False) or write (write=True) the neighbours of i; returns the count."""
+    dim = x.shape[1]
+    c = np.zeros(3, dtype=np.int64)
+    for d in range(dim):
+        cd = int((x[i, d] - lo[d]) / edge)
+        if cd >= ncell[d]:
+            cd = ncell[d] - 1
+        c[d] = cd
+    zlo = -1 if dim == 3 else 0
+    zhi = 1 if dim == 3 else 0
+    count = 0
+    for dz in range(zlo, zhi + 1):
+        cz = c[2] + dz
+        if cz < 0 or cz >= ncell[2]:
+            continue
+        for dy in range(-1, 2):
+            cy = c[1] + dy
+            if cy < 0 or cy >= ncell[1]:
+                continue
+            for dx in range(-1, 2):
+                cx = c[0] + dx
+                if cx < 0 or cx >= ncell[0]:
+                    continue
+                key = cx + ncell[0] * (cy + ncell[1] * cz)
+                for k in range(cell_start[key], cell_start[key + 1]):
+                    j = cell_particles[k]
+                    if j == i:
+                        continue
+                    r2 = 0.0
+                    for d in range(dim):
+                        dd = x[i, d] - x[j, d]
+                        r2 += dd * dd
+                    if r2 < r2max:
+                        if write:
+                            out_idx[pos + count] = j
+                        count += 1
+    return count
+
+
+@njit(cache=True, parallel=True)
+def _count_rows(x, r2max, lo, edge, ncell, cell_start, cell_particles, counts):
+    n = x.shape[0]
+    dummy = np.empty(0, dtype=np.int32)
+    for i in prange(n):
+        counts[i] = _scan_row(i, x, r2max, lo, edge, ncell, cell_start, cell_particles,
+                              dummy, 0, False)
+
+
+@njit(cache=True, parallel=True)
+def _fill_rows(x, r2max, lo, edge, ncell, cell_start, cell_particles, nbr_start, nbr_idx):
+    n = x.shape[0]
+    for i in prange(n):
+        _scan_row(i, x, r2max, lo, edge, ncell, cell_start, cell_particles,
+                  nbr_idx, nbr_start[i], True)
+
+
+def build_cell_list(x, radius, nbr_idx_buffer=None):
+    """Neighbour list of ``x`` within ``radius`` by a cell list.
+
+    Parameters
+    ----------
+    x : (n, dim) float64, m — positions, dim 2 or 3, finite.
+    radius : float, m — search radius (> 0); pairs with ``|x_i - x_j| < radius``.
+    nbr_idx_buffer : (cap,) int32 or None — reused for ``nbr_idx`` when large enough
+        (avoids reallocating every rebuild); the returned ``nbr_idx`` is a view of it.
+
+    Returns
+    -------
+    nbr_start : (n+1,) int64
+    nbr_idx : (nnz,) int32 — within each row in cell order (deterministic).
+    """
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] not in (2, 3):
+        raise ValueError(f"x must have shape (n, 2) or (n, 3), got {x.shape}")
+    if not (radius > 0.0 and np.isfinite(radius)):
+        raise ValueError(f"radius must be positive and finite, got {radius}")
+    n = x.shape[0]
+    nbr_start = np.zeros(n + 1, dtype=np.int64)
+    if n == 0:
+        return nbr_start, np.empty(0, dtype=np.int32)
+    if not np.all(np.isfinite(x)):
+        raise ValueError("x contains non-finite positions")
+    keys = np.empty(n, dtype=np.int64)
+    lo, edge, ncell = cell_keys(x, float(radius), 4 * n + 64, keys)
+    ncell_total = int(ncell[0] * ncell[1] * ncell[2])
+    cell_start = np.empty(ncell_total + 1, dtype=np.int64)
+    cell_particles = np.empty(n, dtype=np.int64)
+    _bin_particles(keys, ncell_total, cell_start, cell_particles)
+    counts = np.empty(n, dtype=np.int64)
+    r2max = float(radius) ** 2
+    _count_rows(x, r2max, lo, edge, ncell, cell_start, cell_particles, counts)
+    np.cumsum(counts, out=nbr_start[1:])
+    nnz = int(nbr_start[-1])
+    if nbr_idx_buffer is not None and nbr_idx_buffer.shape[0] >= nnz:
+        nbr_idx = nbr_idx_buffer[:nnz]
+    else:
+        nbr_idx = np.empty(nnz, dtype=np.int32)
+    _fill_rows(x, r2max, lo, edge, ncell, cell_start, cell_particles, nbr_start, nbr_idx)
+    return nbr_start, nbr_idx
+
+
+def cell_order(x, radius):
+    """Permutation (n,) int64 that sorts particles by cell index (x fastest), stable.
+
+    Applied to the particle arrays before a build, it keeps the neighbours of a
+    particle close in memory.
+    """
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    n = x.shape[0]
+    keys = np.empty(n, dtype=np.int64)
+    if n:
+        cell_keys(x, float(radius), 4 * n + 64, keys)
+    return np.argsort(keys, kind="stable")
+
+
+@njit(cache=True)
+def _brute_counts(x, r2max, counts):
+    n, dim = x.shape
+    for i in range(n):
+        c = 0
+        for j in range(n):
+            if j == i:
+                continue
+            r2 = 0.0
+            for d in range(dim):
+                dd = x[i, d] - x[j, d]
+                r2 += dd * dd
+            if r2 < r2max:
+                c += 1
+        counts[i] = c
+
+
+@njit(cache=True)
+def _brute_fill(x, r2max, nbr_start, nbr_idx):
+    n, dim = x.shape
+    for i in range(n):
+        p = nbr_start[i]
+        for j in range(n):
+            if j == i:
+                continue
+            r2 = 0.0
+            for d in range(dim):
+                dd = x[i, d] - x[j, d]
+                r2 += dd * dd
+            if r2 < r2max:
+                nbr_idx[p] = j
+                p += 1
+
+
+def brute_force_neighbours(x, radius):
+    """Reference O(n^2) neighbour list (same contract as :func:`build_cell_list`).
+
+    Rows are in increasing ``j``.  For tests only.
+    """
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    n = x.shape[0]
+    counts = np.empty(n, dtype=np.int64)
+    r2max = float(radius) ** 2
+    _brute_counts(x, r2max, counts)
+    nbr_start = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(counts, out=nbr_start[1:])
+    nbr_idx = np.empty(int(nbr_start[-1]), dtype=np.int32)
+    _brute_fill(x, r2max, nbr_start, nbr_idx)
+    return nbr_start, nbr_idx

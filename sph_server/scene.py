@@ -1,0 +1,432 @@
+"""Strict TOML scenes loaded into frozen dataclasses.
+
+A scene is SI throughout.  Layout (every key documented on its dataclass below)::
+
+    version = 1
+    name = "dam_break_2d"
+    dim = 2
+    end_time = 0.5                  # s
+    material = "iron"               # shipped name or path (relative to the scene file);
+                                    # needed when heat conduction is on
+    [physics]   switches            (PhysicsConfig)
+    [fluid]     WCSPH parameters    (FluidConfig)
+    [solver]    dx, kernel, limits  (SolverConfig)
+    [output]    intervals           (OutputConfig)
+    [[box]]     particle boxes      (BoxConfig), one table per box
+
+Strictness: an unknown key, a value of the wrong type, or an impossible value raises
+:class:`SceneError` naming the key and the file.  A new section is one dataclass with a
+``validate`` method plus one entry in ``SECTIONS`` (``register_section``): the laser and
+coupling engineers add ``[laser]`` and ``[coupling]`` that way; a registered section that
+a scene leaves out is ``None`` in ``Scene.sections``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from sph_server.kernels import KERNEL_CODES
+
+SCENE_VERSION = 1
+
+
+class SceneError(ValueError):
+    """A scene file is malformed or holds an impossible value (message names key and file)."""
+
+
+# ----------------------------------------------------------------------------- sections
+@dataclass(frozen=True)
+class PhysicsConfig:
+    """``[physics]``: which terms run. A term that is off is never called.
+
+    fluid : bool — WCSPH melt flow (continuity + momentum + walls). Default true.
+    heat_conduction : bool — Cleary & Monaghan conduction on enthalpy. Default false.
+    gravity : bool — g along -e_{dim-1}. Default true.
+    artificial_viscosity : bool — Monaghan's Pi_ij (coefficient fluid.alpha). Default true.
+    laminar_viscosity : bool — Morris' laminar term (fluid.nu). Default false.
+    delta_sph : bool — Molteni-Colagrossi density diffusion (fluid.delta). Default false.
+    no_slip_walls : bool — Adami no-slip (else free-slip) in the viscous terms. Default false.
+    """
+
+    fluid: bool = True
+    heat_conduction: bool = False
+    gravity: bool = True
+    artificial_viscosity: bool = True
+    laminar_viscosity: bool = False
+    delta_sph: bool = False
+    no_slip_walls: bool = False
+
+    def validate(self, err):
+        pass
+
+
+@dataclass(frozen=True)
+class FluidConfig:
+    """``[fluid]``: weakly compressible melt.
+
+    rho0 : float, kg/m^3 — reference density; default: the material's rho_l.
+    c0 : float, m/s — artificial sound speed (>= 10 |v|_max for ~1 % compressibility).
+    gamma : float — Tait exponent. Default 7.
+    alpha : float — artificial viscosity coefficient. Default 0.1.
+    nu : float, m^2/s — kinematic viscosity; default: the material's mu_l / rho_l.
+    delta : float — delta-SPH coefficient. Default 0.1.
+    background_pressure : float, Pa — p_bg in the EOS. Default 0.
+    g : float, m/s^2 — gravity magnitude. Default 9.81.
+    """
+
+    rho0: float | None = None
+    c0: float | None = None
+    gamma: float = 7.0
+    alpha: float = 0.1
+    nu: float | None = None
+    delta: float = 0.1
+    background_pressure: float = 0.0
+    g: float = 9.81
+
+    def validate(self, err):
+        for key in ("rho0", "c0", "gamma", "nu"):
+            val = getattr(self, key)
+            if val is not None and not val > 0:
+                err(key, f"must be > 0, got {val}")
+        for key in ("alpha", "delta", "g"):
+            if getattr(self, key) < 0:
+                err(key, f"must be >= 0, got {getattr(self, key)}")
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """``[solver]``: discretisation and time stepping.
+
+    dx : float, m — particle spacing (required).
+    h_over_dx : float — smoothing length h = h_over_dx dx. Default 1.3.
+    kernel : str — "wendland_c2" (default) or "cubic_spline".
+    cfl : float — acoustic dt <= cfl h/(c0 + |v|max). Default 0.25.
+    force_factor : float — dt <= force_factor sqrt(h/|a|max). Default 0.25.
+    viscous_factor : float — dt <= viscous_factor h^2/nu. Default 0.125.
+    diffusion_factor : float — dt <= diffusion_factor h^2/alpha_max. Default 0.1.
+    dt_max : float, s — upper bound on dt. Default: none (inf).
+    dt_min : float, s — a step that needs a smaller dt stops the run. Default 0.
+    skin_factor : float — neighbour-list skin = skin_factor * 2h. Default 0.1.
+    max_retries : int — halvings of dt for a non-finite step before giving up. Default 6.
+    """
+
+    dx: float = 0.0
+    h_over_dx: float = 1.3
+    kernel: str = "wendland_c2"
+    cfl: float = 0.25
+    force_factor: float = 0.25
+    viscous_factor: float = 0.125
+    diffusion_factor: float = 0.1
+    dt_max: float = math.inf
+    dt_min: float = 0.0
+    skin_factor: float = 0.1
+    max_retries: int = 6
+
+    def validate(self, err):
+        if not self.dx > 0:
+            err("dx", f"is required and must be > 0, got {self.dx}")
+        if not 0.5 <= self.h_over_dx <= 4.0:
+            err("h_over_dx", f"must be in [0.5, 4], got {self.h_over_dx}")
+        if self.kernel not in KERNEL_CODES:
+            err("kernel", f"must be one of {sorted(KERNEL_CODES)}, got {self.kernel!r}")
+        for key in ("cfl", "force_factor", "viscous_factor", "diffusion_factor", "dt_max"):
+            if not getattr(self, key) > 0:
+                err(key, f"must be > 0, got {getattr(self, key)}")
+        if self.dt_min < 0 or self.dt_min >= self.dt_max:
+            err("dt_min", f"must be >= 0 and < dt_max, got {self.dt_min}")
+        if not 0 <= self.skin_factor <= 1:
+            err("skin_factor", f"must be in [0, 1], got {self.skin_factor}")
+        if self.max_retries < 0:
+            err("max_retries", f"must be >= 0, got {self.max_retries}")
+
+
+@dataclass(frozen=True)
+class OutputConfig:
+    """``[output]``.
+
+    interval : float, s — VTK frame interval (0: first and last frame only). Default 0.
+    checkpoint_interval : float, s — checkpoint interval (0: only at the end). Default 0.
+    vtk : bool — write VTK frames. Default true.
+    """
+
+    interval: float = 0.0
+    checkpoint_interval: float = 0.0
+    vtk: bool = True
+
+    def validate(self, err):
+        for key in ("interval", "checkpoint_interval"):
+            if getattr(self, key) < 0:
+                err(key, f"must be >= 0, got {getattr(self, key)}")
+
+
+@dataclass(frozen=True)
+class BoxConfig:
+    """``[[box]]``: a block of particles on a lattice of spacing dx.
+
+    Particles sit at ``lower + (i + 1/2) dx`` for every i with the point below ``upper``,
+    minus those inside the optional ``[cut_lower, cut_upper)`` box (for hollow tanks).
+
+    kind : str — "fluid" (liquid, moves), "solid" (kind 0, phase solid: conducts, acts as
+        a wall for the melt) or "wall" (kind 2, fixed, never melts).
+    lower, upper : list of dim floats, m.
+    cut_lower, cut_upper : list of dim floats, m — optional hole.
+    velocity : list of dim floats, m/s — initial velocity. Default zero.
+    temperature : float, K — initial temperature. Default 300.
+    heat : str — "free", "fixed" (temperature held) or "adiabatic". Default "free".
+    density : float, kg/m^3 — default: fluid.rho0 for fluid and walls, material rho_s for
+        solids.
+    hydrostatic : bool — fluid only: start from the hydrostatic density below the box top.
+    name : str — label. Default "".
+    """
+
+    kind: str = "fluid"
+    lower: tuple[float, ...] = ()
+    upper: tuple[float, ...] = ()
+    cut_lower: tuple[float, ...] | None = None
+    cut_upper: tuple[float, ...] | None = None
+    velocity: tuple[float, ...] | None = None
+    temperature: float = 300.0
+    heat: str = "free"
+    density: float | None = None
+    hydrostatic: bool = False
+    name: str = ""
+
+    def validate(self, err):
+        if self.kind not in ("fluid", "solid", "wall"):
+            err("kind", f"must be 'fluid', 'solid' or 'wall', got {self.kind!r}")
+        if self.heat not in ("free", "fixed", "adiabatic"):
+            err("heat", f"must be 'free', 'fixed' or 'adiabatic', got {self.heat!r}")
+        if not self.lower or not self.upper:
+            err("lower", "lower and upper are required")
+        if len(self.lower) != len(self.upper):
+            err("upper", "must have as many entries as lower")
+        if any(u <= lo for lo, u in zip(self.lower, self.upper)):
+            err("upper", f"must be > lower in every axis, got {self.upper} vs {self.lower}")
+        if (self.cut_lower is None) != (self.cut_upper is None):
+            err("cut_upper", "cut_lower and cut_upper go together")
+        if not self.temperature > 0:
+            err("temperature", f"must be > 0 K, got {self.temperature}")
+        if self.density is not None and not self.density > 0:
+            err("density", f"must be > 0, got {self.density}")
+        if self.hydrostatic and self.kind != "fluid":
+            err("hydrostatic", "only a fluid box can start hydrostatic")
+
+
+#: section name -> dataclass; add a section with register_section
+SECTIONS: dict[str, type] = {
+    "physics": PhysicsConfig,
+    "fluid": FluidConfig,
+    "solver": SolverConfig,
+    "output": OutputConfig,
+}
+
+_TOP_KEYS = {"version": int, "name": str, "dim": int, "end_time": float, "material": str}
+
+
+def register_section(name: str, cls: type) -> None:
+    """Make ``[name]`` a known scene table, parsed strictly into dataclass ``cls``."""
+    if not dataclasses.is_dataclass(cls):
+        raise TypeError(f"section {name!r} must be a dataclass")
+    if name in _TOP_KEYS or name == "box":
+        raise ValueError(f"section name {name!r} is taken")
+    SECTIONS[name] = cls
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A loaded scene. ``sections`` maps every registered section name to its config
+    (``None`` for optional sections the file leaves out, e.g. ``laser``)."""
+
+    name: str
+    dim: int
+    end_time: float
+    material: str | None
+    physics: PhysicsConfig
+    fluid: FluidConfig
+    solver: SolverConfig
+    output: OutputConfig
+    boxes: tuple[BoxConfig, ...]
+    sections: dict = field(default_factory=dict, compare=False)
+    path: str = ""
+    version: int = SCENE_VERSION
+
+    def to_dict(self) -> dict:
+        """Resolved scene (every default filled in) as plain JSON-able data."""
+        def conv(obj):
+            if dataclasses.is_dataclass(obj):
+                return {f.name: conv(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+            if isinstance(obj, (list, tuple)):
+                return [conv(o) for o in obj]
+            if isinstance(obj, dict):
+                return {k: conv(v) for k, v in obj.items()}
+            if isinstance(obj, float) and not math.isfinite(obj):
+                return str(obj)
+            return obj
+
+        d = {"version": self.version, "name": self.name, "dim": self.dim,
+             "end_time": self.end_time, "material": self.material, "path": self.path,
+             "physics": conv(self.physics), "fluid": conv(self.fluid),
+             "solver": conv(self.solver), "output": conv(self.output),
+             "box": [conv(b) for b in self.boxes]}
+        for k, v in self.sections.items():
+            if k not in d:
+                d[k] = conv(v)
+        return d
+
+    def material_path(self):
+        """The material reference resolved against the scene file's folder (or the name)."""
+        if self.material is None:
+            return None
+        p = Path(self.material)
+        if self.path and (p.suffix.lower() == ".toml" or len(p.parts) > 1) and not p.is_absolute():
+            return str(Path(self.path).parent / p)
+        return self.material
+
+
+# ----------------------------------------------------------------------------- parsing
+def _convert(value, tp, err, key):
+    """Convert a TOML value to annotation ``tp`` (float, int, bool, str, tuple, optional)."""
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        inner = [a for a in args if a is not type(None)]
+        return _convert(value, inner[0], err, key)
+    if tp is bool:
+        if not isinstance(value, bool):
+            err(key, f"must be true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            err(key, f"must be an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            err(key, f"must be a number, got {value!r}")
+        value = float(value)
+        if math.isnan(value):
+            err(key, "must not be NaN")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            err(key, f"must be a string, got {value!r}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, list):
+            err(key, f"must be a list, got {value!r}")
+        return tuple(_convert(v, args[0], err, key) for v in value)
+    raise TypeError(f"unsupported annotation {tp} for {key}")
+
+
+def _build(cls, table, where, path):
+    """Strictly build dataclass ``cls`` from TOML table ``table``."""
+
+    def err(key, msg):
+        raise SceneError(f"{path}: '{where}{key}' {msg}")
+
+    if not isinstance(table, dict):
+        raise SceneError(f"{path}: '{where.rstrip('.')}' must be a table")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    for key in table:
+        if key not in names:
+            raise SceneError(
+                f"{path}: unknown key '{where}{key}' (known: {sorted(names)})")
+    kwargs = {k: _convert(v, hints[k], err, k) for k, v in table.items()}
+    obj = cls(**kwargs)
+    if hasattr(obj, "validate"):
+        obj.validate(err)
+    return obj
+
+
+def load_scene(path) -> Scene:
+    """Load and validate a scene file.
+
+    Raises
+    ------
+    SceneError
+        (a ValueError) naming the offending key and the file.
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            doc = tomllib.load(fh)
+    except FileNotFoundError:
+        raise SceneError(f"scene file not found: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(f"{path}: not valid TOML: {exc}") from None
+    return scene_from_dict(doc, str(path))
+
+
+def scene_from_dict(doc: dict, path: str = "<dict>") -> Scene:
+    """Build a :class:`Scene` from parsed TOML data (``path`` is used in messages)."""
+
+    def err(key, msg):
+        raise SceneError(f"{path}: '{key}' {msg}")
+
+    known = set(_TOP_KEYS) | set(SECTIONS) | {"box"}
+    for key in doc:
+        if key not in known:
+            raise SceneError(f"{path}: unknown key '{key}' (known: {sorted(known)})")
+    top = {}
+    for key, tp in _TOP_KEYS.items():
+        if key in doc:
+            top[key] = _convert(doc[key], tp, err, key)
+    version = top.get("version", SCENE_VERSION)
+    if version != SCENE_VERSION:
+        err("version", f"must be {SCENE_VERSION}, got {version}")
+    for key in ("name", "dim", "end_time"):
+        if key not in top:
+            err(key, "is required")
+    dim = top["dim"]
+    if dim not in (2, 3):
+        err("dim", f"must be 2 or 3, got {dim}")
+    if not top["end_time"] > 0 or not math.isfinite(top["end_time"]):
+        err("end_time", f"must be > 0 and finite, got {top['end_time']}")
+
+    sections = {}
+    for name, cls in SECTIONS.items():
+        if name in doc:
+            sections[name] = _build(cls, doc[name], f"{name}.", path)
+        elif name in ("physics", "fluid", "output"):
+            sections[name] = cls()
+        elif name == "solver":
+            err("solver", "table is required (at least solver.dx)")
+        else:
+            sections[name] = None
+
+    boxes_raw = doc.get("box", [])
+    if not isinstance(boxes_raw, list) or not boxes_raw:
+        err("box", "at least one [[box]] table is required")
+    boxes = []
+    for ib, b in enumerate(boxes_raw):
+        box = _build(BoxConfig, b, f"box[{ib}].", path)
+        for key in ("lower", "upper", "cut_lower", "cut_upper", "velocity"):
+            val = getattr(box, key)
+            if val is not None and len(val) != dim:
+                err(f"box[{ib}].{key}", f"must have {dim} entries (dim = {dim}), got {len(val)}")
+        boxes.append(box)
+
+    physics, fluid = sections["physics"], sections["fluid"]
+    if physics.fluid:
+        if fluid.c0 is None:
+            err("fluid.c0", "is required when physics.fluid is on")
+        if fluid.rho0 is None and "material" not in top:
+            err("fluid.rho0", "is required when physics.fluid is on and no material is given")
+        if physics.laminar_viscosity and fluid.nu is None and "material" not in top:
+            err("fluid.nu", "is required for laminar viscosity when no material is given")
+        if not any(b.kind == "fluid" for b in boxes):
+            err("box", "physics.fluid is on but no box has kind = 'fluid'")
+    if physics.heat_conduction and "material" not in top:
+        err("material", "is required when physics.heat_conduction is on")
+
+    return Scene(
+        name=top["name"], dim=dim, end_time=top["end_time"], material=top.get("material"),
+        physics=physics, fluid=fluid, solver=sections["solver"], output=sections["output"],
+        boxes=tuple(boxes), sections=sections, path=path, version=version,
+    )

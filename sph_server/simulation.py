@@ -1,0 +1,576 @@
+"""The SPH simulation: particles + neighbour list + physics terms + time stepping.
+
+``Simulation`` ties together the four separate things (SPHinXsys): particle storage
+(``sph_server.particles``), neighbour relations (``sph_server.neighbours``), local physics
+(``wcsph``, ``boundary``, ``heat_conduction`` and registered terms) and the execution
+loop (``integrator``).
+
+Plugging in physics (the surface-tension, recoil, phase-change and coupling modules)::
+
+    sim = Simulation.from_scene(scene)
+    sim.set_heat_source(q)            # q : (n,) float64 W/kg, held until changed
+    sim.register_term(MyTerm())       # MyTerm.name, MyTerm.add_rates(sim, a, dh)
+                                      # optional: MyTerm.dt_limit(sim) -> s,
+                                      #           MyTerm.on_permute(order)
+    sim.advance_to(t)
+
+``add_rates`` runs at every rate evaluation, after the built-in terms, and adds into
+``a : (n, dim) m/s^2`` (zero for non-mobile particles is the caller's duty) and
+``dh : (n,) W/kg`` (``None`` when the scene has no thermal state).  A term that is not
+registered is never called and allocates nothing; the built-in terms follow
+``[physics]`` the same way (fluid off: no pressure, wall or momentum arrays; heat
+conduction off: no conductivity arrays, no conduction loop).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sph_server import particles as P
+from sph_server.boundary import extrapolate_boundary
+from sph_server.heat_conduction import diffusion_dt, heat_rates
+from sph_server.integrator import SolverError, correct, first_nonfinite, predict, select_dt
+from sph_server.kernels import SUPPORT_FACTOR, kernel_code, kernel_sigma
+from sph_server.neighbours import build_cell_list, cell_order
+from sph_server.wcsph import fluid_rates, tait_density, tait_pressures
+
+_EMPTY1 = np.empty(0, dtype=np.float64)
+_EMPTY2 = np.empty((0, 0), dtype=np.float64)
+_EMPTY_I8 = np.empty(0, dtype=np.int8)
+
+
+class SimulationStats:
+    """Run statistics: steps, rejected steps, smallest dt, which limit governed dt."""
+
+    def __init__(self):
+        self.steps = 0
+        self.rejected_steps = 0
+        self.smallest_dt = math.inf
+        self.largest_dt = 0.0
+        self.governing = {}
+        self.neighbour_builds = 0
+        self.warnings = []
+
+    def as_dict(self) -> dict:
+        return {
+            "steps": self.steps,
+            "rejected_steps": self.rejected_steps,
+            "smallest_dt": None if math.isinf(self.smallest_dt) else self.smallest_dt,
+            "largest_dt": self.largest_dt,
+            "governing": dict(self.governing),
+            "neighbour_builds": self.neighbour_builds,
+            "warnings": list(self.warnings),
+        }
+
+    @classmethod
+    def from_dict(cls, d):
+        s = cls()
+        s.steps = int(d["steps"])
+        s.rejected_steps = int(d["rejected_steps"])
+        s.smallest_dt = math.inf if d["smallest_dt"] is None else float(d["smallest_dt"])
+        s.largest_dt = float(d["largest_dt"])
+        s.governing = {k: int(v) for k, v in d["governing"].items()}
+        s.neighbour_builds = int(d["neighbour_builds"])
+        s.warnings = list(d["warnings"])
+        return s
+
+
+class Simulation:
+    """A running SPH simulation (build it with :meth:`from_scene`).
+
+    Attributes
+    ----------
+    particles : sph_server.particles.Particles
+    t : float, s — simulated time.
+    dt : float, s — the last step's dt (0 before the first step).
+    stats : SimulationStats
+    h : float, m — smoothing length;  dx : float, m — particle spacing.
+    nbr_start, nbr_idx : CSR neighbour list (radius 2h + skin).
+    """
+
+    def __init__(self, scene, particles, materials=(), params_table=None):
+        self.scene = scene
+        self.particles = particles
+        self.dim = particles.dim
+        self.materials = tuple(materials)
+        self.params_table = params_table
+        self.has_thermal = params_table is not None
+        sv = scene.solver
+        self.dx = sv.dx
+        self.h = sv.h_over_dx * sv.dx
+        self.kernel = kernel_code(sv.kernel)
+        self.sigma = kernel_sigma(self.h, self.dim, self.kernel)
+        self.support = SUPPORT_FACTOR * self.h
+        self.skin = sv.skin_factor * self.support
+        self.t = 0.0
+        self.dt = 0.0
+        self.stats = SimulationStats()
+        self.terms = []
+        self._permute_listeners = []
+        self.heat_source_on = False
+        self._setup_physics()
+        self.nbr_start = None
+        self.nbr_idx = None
+        self._nbr_buffer = None
+        self._disp_bound = math.inf
+        self._n_alloc = -1
+        self._rates_valid = False
+
+    # ------------------------------------------------------------------ building
+    @classmethod
+    def from_scene(cls, scene) -> "Simulation":
+        """Particles from the scene's boxes, physics from ``[physics]`` and ``[fluid]``."""
+        materials, params_table = _scene_materials(scene)
+        particles = _particles_from_scene(scene, materials, params_table)
+        sim = cls(scene, particles, materials, params_table)
+        sim._initialise()
+        return sim
+
+    def _setup_physics(self):
+        sc = self.scene
+        ph, fl = sc.physics, sc.fluid
+        mat = self.materials[0] if self.materials else None
+        self.fluid_on = ph.fluid
+        self.heat_on = ph.heat_conduction
+        if self.heat_on and not self.has_thermal:
+            raise SolverError(f"{sc.path}: physics.heat_conduction needs a material")
+        self.rho0 = fl.rho0 if fl.rho0 is not None else (mat.rho_l if mat else 1.0)
+        self.c0 = fl.c0 if fl.c0 is not None else 0.0
+        self.gamma = fl.gamma
+        self.B = self.rho0 * self.c0 ** 2 / self.gamma if self.c0 > 0 else 0.0
+        self.p_bg = fl.background_pressure
+        self.alpha = fl.alpha if ph.artificial_viscosity else 0.0
+        if ph.laminar_viscosity:
+            self.nu = fl.nu if fl.nu is not None else mat.mu_l / mat.rho_l
+        else:
+            self.nu = 0.0
+        self.delta = fl.delta if ph.delta_sph else 0.0
+        self.no_slip = ph.no_slip_walls
+        self.gravity = np.zeros(self.dim)
+        if ph.gravity:
+            self.gravity[-1] = -fl.g
+
+    def _initialise(self):
+        """Masks, scratch arrays, first neighbour list and the rates at t = 0."""
+        self._rebuild_neighbours()
+        self._evaluate(self.a, self.drho, self.dh)
+        if self.has_thermal:
+            self._thermal(self.particles.h)
+        self._rates_valid = True
+
+    # ------------------------------------------------------------------ arrays
+    def _allocate(self):
+        """(Re)allocate per-particle scratch to the current n; keeps rates by row."""
+        n, dim = self.particles.n, self.dim
+        if n == self._n_alloc:
+            return
+        old = getattr(self, "a", None)
+
+        def grow(name, shape, dtype=np.float64):
+            arr = np.zeros(shape, dtype=dtype)
+            prev = getattr(self, name, None)
+            if prev is not None and prev.shape[0] > 0:
+                k = min(prev.shape[0], shape[0])
+                arr[:k] = prev[:k]
+            setattr(self, name, arr)
+
+        grow("a", (n, dim))
+        grow("drho", (n,))
+        grow("a_new", (n, dim))
+        grow("drho_new", (n,))
+        self.x0 = np.empty((n, dim))
+        self.v0 = np.empty((n, dim))
+        self.rho_0 = np.empty(n)
+        if self.has_thermal:
+            grow("dh", (n,))
+            grow("dh_new", (n,))
+            self.h0 = np.empty(n)
+            grow("k", (n,))
+            grow("c", (n,))
+        else:
+            self.dh = self.dh_new = self.h0 = _EMPTY1
+            self.k = self.c = _EMPTY1
+        if self.fluid_on:
+            self.rho_eff = np.empty(n)
+            self.v_visc = np.empty((n, dim))
+        else:
+            self.rho_eff = _EMPTY1
+            self.v_visc = _EMPTY2
+        self.mobile = np.empty(n, dtype=np.int8)
+        self.heat_free = np.empty(n, dtype=np.int8)
+        self._n_alloc = n
+        del old
+
+    def _update_masks(self):
+        p = self.particles
+        if self.fluid_on:
+            np.logical_and(p.kind == P.KIND_FLUID, p.phase == P.PHASE_LIQUID, out=self.mobile.view(bool))
+        else:
+            self.mobile[:] = 0
+        if self.has_thermal:
+            np.equal(p.heat_bc, P.HEAT_FREE, out=self.heat_free.view(bool))
+        else:
+            self.heat_free[:] = 0
+
+    # ------------------------------------------------------------------ hooks
+    def register_term(self, term) -> None:
+        """Add a physics term: object with ``name`` and ``add_rates(sim, a, dh)``;
+        optional ``dt_limit(sim) -> float`` (s) and ``on_permute(order)``."""
+        if not hasattr(term, "name") or not callable(getattr(term, "add_rates", None)):
+            raise TypeError("a term needs a 'name' and an 'add_rates(sim, a, dh)' method")
+        if any(t.name == term.name for t in self.terms):
+            raise ValueError(f"a term named {term.name!r} is already registered")
+        self.terms.append(term)
+        self._rates_valid = False
+
+    def set_heat_source(self, q_source) -> None:
+        """Set the external heating ``q_source : (n,) float64 W/kg`` (held until changed)."""
+        if not self.has_thermal:
+            raise SolverError("external heating needs a thermal state: give the scene a material")
+        q = np.asarray(q_source, dtype=np.float64)
+        if q.shape != (self.particles.n,):
+            raise ValueError(f"q_source must have shape ({self.particles.n},), got {q.shape}")
+        if not np.all(np.isfinite(q)):
+            raise ValueError("q_source contains non-finite values")
+        self.particles.q_source[:] = q
+        self.heat_source_on = True
+        self._rates_valid = False
+
+    def add_permute_listener(self, fn) -> None:
+        """``fn(order)`` is called whenever particles are reordered or deleted
+        (new row r = old row ``order[r]``)."""
+        self._permute_listeners.append(fn)
+
+    def delete_particles(self, mask) -> np.ndarray:
+        """Delete particles (mask (n,) bool); returns the kept old indices."""
+        keep = np.flatnonzero(~np.asarray(mask, dtype=bool))
+        self._apply_order(keep)
+        self._disp_bound = math.inf
+        return keep
+
+    def add_particles(self, x, **fields) -> slice:
+        """Add particles (see ``Particles.add``); their rates start at zero."""
+        sl = self.particles.add(x, **fields)
+        self._allocate()
+        self._disp_bound = math.inf
+        self._rates_valid = False
+        return sl
+
+    def _apply_order(self, order):
+        self.particles.permute(order)
+        n_old = self._n_alloc
+        for name in ("a", "drho", "dh", "k", "c"):
+            arr = getattr(self, name, None)
+            if arr is not None and arr.shape[0] == n_old and n_old > 0:
+                setattr(self, name, arr[order])
+        self._n_alloc = -1
+        self._allocate()
+        for term in self.terms:
+            if hasattr(term, "on_permute"):
+                term.on_permute(order)
+        for fn in self._permute_listeners:
+            fn(order)
+
+    # ------------------------------------------------------------------ neighbours
+    def _rebuild_neighbours(self):
+        radius = self.support + self.skin
+        p = self.particles
+        self._allocate()
+        order = cell_order(p.x, radius)
+        if np.any(order != np.arange(order.shape[0])):
+            self._apply_order(order)
+        self._allocate()
+        self.nbr_start, self.nbr_idx = build_cell_list(p.x, radius, self._nbr_buffer)
+        if self._nbr_buffer is None or self._nbr_buffer.shape[0] < self.nbr_idx.shape[0]:
+            self._nbr_buffer = np.empty(int(self.nbr_idx.shape[0] * 1.2) + 16, dtype=np.int32)
+            self.nbr_start, self.nbr_idx = build_cell_list(p.x, radius, self._nbr_buffer)
+        self._disp_bound = 0.0
+        self.stats.neighbour_builds += 1
+        self._update_masks()
+
+    # ------------------------------------------------------------------ rates
+    def _thermal(self, h):
+        from sph_server.heat_conduction import thermal_fields
+
+        p = self.particles
+        thermal_fields(h, p.material, self.params_table, p.T, self.k, self.c)
+
+    def _evaluate(self, a, drho, dh):
+        """Rates at the particles' current state into a (n,dim), drho (n,), dh (n,)."""
+        p = self.particles
+        if self.has_thermal and (self.heat_on or self.terms):
+            self._thermal(p.h)
+        if self.fluid_on:
+            tait_pressures(p.rho, self.mobile, self.rho0, self.B, self.gamma, self.p_bg, p.p)
+            extrapolate_boundary(p.x, p.v, p.rho, p.p, self.mobile, self.nbr_start, self.nbr_idx,
+                                 self.h, self.kernel, self.sigma, self.gravity, self.rho0,
+                                 self.B, self.gamma, self.p_bg, self.no_slip,
+                                 p.p, self.rho_eff, self.v_visc)
+            fluid_rates(p.x, p.v, p.m, p.rho, self.rho_eff, p.p, self.v_visc, self.mobile,
+                        self.nbr_start, self.nbr_idx, self.h, self.kernel, self.sigma, self.c0,
+                        self.alpha, self.nu, self.delta, self.gravity, self.rho0, self.B,
+                        self.gamma, self.heat_on, p.T if self.has_thermal else _EMPTY1,
+                        self.k, p.heat_bc if self.has_thermal else _EMPTY_I8,
+                        a, drho, dh if self.heat_on else _EMPTY1)
+        else:
+            a[:] = 0.0
+            drho[:] = 0.0
+            if self.heat_on:
+                heat_rates(p.x, p.m, p.rho, p.T, self.k, p.heat_bc, self.nbr_start,
+                           self.nbr_idx, self.h, self.kernel, self.sigma, dh)
+        if self.has_thermal and not self.heat_on:
+            dh[:] = 0.0
+        if self.heat_source_on:
+            dh += np.where(self.heat_free.view(bool), p.q_source, 0.0)
+        for term in self.terms:
+            term.add_rates(self, a, dh if self.has_thermal else None)
+
+    # ------------------------------------------------------------------ time step
+    def time_step_limits(self) -> dict:
+        """Current dt limits, name -> s (see ``sph_server.integrator``)."""
+        sv = self.scene.solver
+        lim = {}
+        mob = self.mobile.view(bool)
+        if self.fluid_on and np.any(mob):
+            v = self.particles.v[mob]
+            vmax = float(np.sqrt(np.max(np.einsum("ij,ij->i", v, v))))
+            amax = float(np.sqrt(np.max(np.einsum("ij,ij->i", self.a[mob], self.a[mob]))))
+            lim["acoustic"] = sv.cfl * self.h / (self.c0 + vmax)
+            if amax > 0:
+                lim["force"] = sv.force_factor * math.sqrt(self.h / amax)
+            if self.nu > 0:
+                lim["viscous"] = sv.viscous_factor * self.h ** 2 / self.nu
+        if self.heat_on:
+            lim["diffusion"] = diffusion_dt(self.h, self.particles.rho, self.k, self.c,
+                                            self.particles.heat_bc, sv.diffusion_factor)
+        for term in self.terms:
+            if hasattr(term, "dt_limit"):
+                lim[term.name] = float(term.dt_limit(self))
+        if sv.dt_max < math.inf:
+            lim["dt_max"] = sv.dt_max
+        return lim
+
+    def _motion_bound(self, dt):
+        """Upper bound on any particle's displacement in a step of dt (m)."""
+        mob = self.mobile.view(bool)
+        if not np.any(mob):
+            return 0.0
+        v = self.particles.v[mob]
+        vmax = float(np.sqrt(np.max(np.einsum("ij,ij->i", v, v))))
+        amax = float(np.sqrt(np.max(np.einsum("ij,ij->i", self.a[mob], self.a[mob]))))
+        return dt * (vmax + 0.5 * dt * amax)
+
+    def step(self, t_limit: float = math.inf) -> float:
+        """Advance one step (not beyond ``t_limit``); returns the dt taken (s).
+
+        A step whose state turns non-finite is undone and retried with half the dt, up
+        to ``solver.max_retries`` times; then :class:`SolverError` names the field and
+        the governing limit.
+        """
+        if self.particles.n != self._n_alloc:
+            self._allocate()
+            self._update_masks()
+        if not self._rates_valid:
+            self._evaluate(self.a, self.drho, self.dh)
+            self._rates_valid = True
+        limits = self.time_step_limits()
+        if not limits:
+            limits["static"] = self.scene.end_time  # nothing evolves
+        dt, governing = select_dt(limits)
+        if self.t + dt >= t_limit * (1.0 - 1e-12) or t_limit - self.t < 1e-3 * dt:
+            dt = t_limit - self.t
+            governing = "schedule"
+        if dt <= 0.0:
+            raise SolverError(f"no time left to step: t = {self.t}, t_limit = {t_limit}")
+        if dt < self.scene.solver.dt_min and governing != "schedule":
+            raise SolverError(f"dt = {dt:.3e} s from limit '{governing}' is below "
+                              f"solver.dt_min = {self.scene.solver.dt_min:.3e} s")
+        if self._disp_bound + self._motion_bound(dt) > 0.5 * self.skin:
+            self._rebuild_neighbours()
+            self._evaluate(self.a, self.drho, self.dh)  # same state, new order
+        p = self.particles
+        np.copyto(self.x0, p.x)
+        np.copyto(self.v0, p.v)
+        np.copyto(self.rho_0, p.rho)
+        if self.has_thermal:
+            np.copyto(self.h0, p.h)
+        sv = self.scene.solver
+        for attempt in range(sv.max_retries + 1):
+            bound = self._motion_bound(dt)
+            predict(p.x, p.v, p.rho, p.h if self.has_thermal else _EMPTY1, self.a,
+                    self.drho, self.dh, self.mobile, self.heat_free, dt)
+            self._evaluate(self.a_new, self.drho_new, self.dh_new)
+            correct(p.v, p.rho, p.h if self.has_thermal else _EMPTY1, self.v0, self.rho_0,
+                    self.h0, self.a, self.drho, self.dh, self.a_new, self.drho_new,
+                    self.dh_new, self.mobile, self.heat_free, dt)
+            bad = self._first_bad_field()
+            if bad is None:
+                break
+            self.stats.rejected_steps += 1
+            np.copyto(p.x, self.x0)
+            np.copyto(p.v, self.v0)
+            np.copyto(p.rho, self.rho_0)
+            if self.has_thermal:
+                np.copyto(p.h, self.h0)
+            if attempt == sv.max_retries:
+                raise SolverError(
+                    f"t = {self.t:.6e} s: field '{bad[0]}' became non-finite at particle "
+                    f"{bad[1]} even with dt = {dt:.3e} s after {sv.max_retries} halvings "
+                    f"(governing limit: '{governing}'); check c0, dx and the scene's forces")
+            dt *= 0.5
+        self.a, self.a_new = self.a_new, self.a
+        self.drho, self.drho_new = self.drho_new, self.drho
+        self.dh, self.dh_new = self.dh_new, self.dh
+        if self.has_thermal:
+            self._thermal(p.h)
+        self._disp_bound += bound
+        self.t = t_limit if governing == "schedule" and attempt == 0 else self.t + dt
+        self.dt = dt
+        st = self.stats
+        st.steps += 1
+        if governing != "schedule":  # a step shortened to hit an output time says nothing
+            st.smallest_dt = min(st.smallest_dt, dt)
+        st.largest_dt = max(st.largest_dt, dt)
+        st.governing[governing] = st.governing.get(governing, 0) + 1
+        return dt
+
+    def _first_bad_field(self):
+        p = self.particles
+        for name, arr in (("x", p.x), ("v", p.v), ("rho", p.rho),
+                          ("h", p.h if self.has_thermal else _EMPTY1)):
+            idx = first_nonfinite(arr.reshape(-1))
+            if idx >= 0:
+                return name, idx // (arr.shape[1] if arr.ndim == 2 else 1)
+        return None
+
+    def advance_to(self, t_end: float) -> None:
+        """Step until ``t == t_end`` exactly (the last step is shortened)."""
+        while self.t < t_end:
+            self.step(t_limit=t_end)
+
+    # ------------------------------------------------------------------ state
+    def state(self) -> dict:
+        """Everything needed to resume bit for bit (arrays and scalars)."""
+        st = {f"particle_{k}": v for k, v in self.particles.state().items()}
+        st.update({
+            "rate_a": self.a.copy(), "rate_drho": self.drho.copy(), "rate_dh": self.dh.copy(),
+            "nbr_start": self.nbr_start.copy(), "nbr_idx": self.nbr_idx.copy(),
+            "scalars": np.array([self.t, self.dt, self._disp_bound]),
+            "heat_source_on": np.array(self.heat_source_on),
+        })
+        return st
+
+    @classmethod
+    def from_state(cls, scene, state: dict, stats: dict | None = None) -> "Simulation":
+        """Rebuild a simulation from :meth:`state` (same scene physics)."""
+        materials, params_table = _scene_materials(scene)
+        pstate = {k[len("particle_"):]: v for k, v in state.items() if k.startswith("particle_")}
+        dim = pstate["x"].shape[1]
+        if dim != scene.dim:
+            raise ValueError(f"checkpoint has dim {dim}, scene has dim {scene.dim}")
+        particles = P.Particles.from_state(dim, pstate)
+        sim = cls(scene, particles, materials, params_table)
+        sim._allocate()
+        sim._update_masks()
+        sim.a[:] = state["rate_a"]
+        sim.drho[:] = state["rate_drho"]
+        if sim.has_thermal:
+            sim.dh[:] = state["rate_dh"]
+            sim._thermal(particles.h)
+        sim.nbr_start = np.array(state["nbr_start"], dtype=np.int64)
+        sim._nbr_buffer = np.empty(int(state["nbr_idx"].shape[0] * 1.2) + 16, dtype=np.int32)
+        sim.nbr_idx = sim._nbr_buffer[: state["nbr_idx"].shape[0]]
+        sim.nbr_idx[:] = state["nbr_idx"]
+        sim.t, sim.dt, sim._disp_bound = (float(v) for v in state["scalars"])
+        sim.heat_source_on = bool(state["heat_source_on"])
+        sim._rates_valid = True
+        if stats is not None:
+            sim.stats = SimulationStats.from_dict(stats)
+        return sim
+
+
+# ---------------------------------------------------------------------- scene helpers
+def _scene_materials(scene):
+    """Materials and their thermo params table (None when the scene has no material)."""
+    if scene.material is None:
+        return (), None
+    from sph_server.enthalpy import thermo_params_table
+    from sph_server.materials import load_material
+
+    mat = load_material(scene.material_path())
+    return (mat,), thermo_params_table([mat])
+
+
+def _lattice(lower, upper, dx):
+    axes = []
+    for lo, hi in zip(lower, upper):
+        n = int(math.floor((hi - lo) / dx + 1e-6))
+        axes.append(lo + (np.arange(n) + 0.5) * dx)
+    grids = np.meshgrid(*axes, indexing="ij")
+    return np.stack([g.reshape(-1) for g in grids], axis=1)
+
+
+def _particles_from_scene(scene, materials, params_table):
+    dim, dx = scene.dim, scene.solver.dx
+    mat = materials[0] if materials else None
+    fl = scene.fluid
+    rho0 = fl.rho0 if fl.rho0 is not None else (mat.rho_l if mat else 1.0)
+    gamma = fl.gamma
+    B = rho0 * fl.c0 ** 2 / gamma if fl.c0 else 0.0
+    parts = P.Particles(dim, 0)
+    vol = dx ** dim
+    if params_table is not None:
+        from sph_server.enthalpy import enthalpy_from_temperature
+    heat_code = {"free": P.HEAT_FREE, "fixed": P.HEAT_FIXED, "adiabatic": P.HEAT_ADIABATIC}
+    chunks = []
+    for ib, box in enumerate(scene.boxes):
+        x = _lattice(box.lower, box.upper, dx)
+        if box.cut_lower is not None:
+            inside = np.all((x >= np.array(box.cut_lower)) & (x < np.array(box.cut_upper)), axis=1)
+            x = x[~inside]
+        if x.shape[0] == 0:
+            raise ValueError(f"{scene.path}: box[{ib}] holds no particle at dx = {dx}")
+        if box.kind == "fluid":
+            rho_b = box.density if box.density is not None else rho0
+            if box.hydrostatic:
+                if B <= 0:
+                    raise ValueError(f"{scene.path}: box[{ib}].hydrostatic needs fluid.c0")
+                depth = box.upper[-1] - x[:, -1]
+                g = fl.g if scene.physics.gravity else 0.0
+                rho = np.array([tait_density(rho0 * g * d + fl.background_pressure, rho0, B,
+                                             gamma, fl.background_pressure) for d in depth])
+            else:
+                rho = np.full(x.shape[0], rho_b)
+            kind, phase = P.KIND_FLUID, P.PHASE_LIQUID
+        elif box.kind == "solid":
+            if box.density is None and mat is None:
+                raise ValueError(f"{scene.path}: box[{ib}].density is required for a solid "
+                                 "box when no material is given")
+            rho = np.full(x.shape[0], box.density if box.density is not None else mat.rho_s)
+            kind, phase = P.KIND_FLUID, P.PHASE_SOLID
+        else:
+            rho_w = box.density if box.density is not None else (
+                rho0 if scene.physics.fluid or mat is None else mat.rho_s)
+            rho = np.full(x.shape[0], rho_w)
+            kind, phase = P.KIND_WALL, P.PHASE_SOLID
+        fields = dict(m=rho * vol, rho=rho, kind=kind, phase=phase, T=box.temperature,
+                      heat_bc=heat_code[box.heat], volume0=vol, material=0)
+        if params_table is not None:
+            fields["h"] = enthalpy_from_temperature(box.temperature, params_table[0])
+        if box.velocity is not None:
+            fields["v"] = np.array(box.velocity)
+        chunks.append((x, fields))
+    total = sum(c[0].shape[0] for c in chunks)
+    parts = P.Particles(dim, total)
+    for x, fields in chunks:
+        parts.add(x, **fields)
+    return parts
+
+
+def run_scene(scene_path, out_dir, resume: bool = False) -> dict:
+    """Run a scene without laser (see :func:`sph_server.output.run_scene`)."""
+    from sph_server.output import run_scene as _run_scene
+
+    return _run_scene(scene_path, out_dir, resume=resume)
