@@ -46,6 +46,8 @@ ENGINES = ("embree", "numpy")
 
 #: A triangle with area <= ZERO_AREA_REL * extent² is degenerate (zero area).
 ZERO_AREA_REL = 1e-14
+#: Rays are processed in fixed chunks of this many (one task per chunk and bounce).
+CHUNK_RAYS = 1 << 16
 #: Reflected rays start this fraction of the mesh extent off the surface (float32 Embree).
 OFFSET_REL = 2e-6  # about 64 float32 ulps of the scaled (|x| <= 0.5) coordinates
 
@@ -67,7 +69,8 @@ class TraceResult:
     n_rays : rays launched. n_zero_area : triangles of zero area (given no power).
     n_segments : ray segments cast into the intersector (all bounces). n_hits : segments that
     hit. n_self_hits : hits on the triangle the ray just left (numerical, must be 0).
-    n_bounces : intersector calls. wall_time_s : s. engine_time_s : s spent in the intersector.
+    n_bounces : bounces traced (passes over the live rays). wall_time_s : s.
+    engine_time_s : s spent in the intersector, summed over threads.
     """
 
     intensity: np.ndarray
@@ -136,28 +139,40 @@ def _kahan_add(acc, i, value):
 def fresnel_absorptance_scalar(N, mu, mode):
     """Exact Fresnel absorptance for one hit (physics_data.md §2.2, Born & Wolf §14.4.1).
 
-    N : complex128, n + ik. mu : float64, cos θ in [0, 1]. mode : MODE_FRESNEL_MEAN (mean of s
-    and p: unpolarised / circular), MODE_FRESNEL_S or MODE_FRESNEL_P. Returns A in [0, 1].
-    r_s = (μ − √(N² − sin²θ)) / (μ + √(N² − sin²θ)), r_p = (N²μ − √·) / (N²μ + √·), A = 1 − |r|².
+    N : complex128, n + ik (k ≥ 0). mu : float64, cos θ in [0, 1]. mode : MODE_FRESNEL_MEAN
+    (mean of s and p: unpolarised / circular), MODE_FRESNEL_S or MODE_FRESNEL_P. Returns A.
+
+    r_s = (μ − w) / (μ + w), r_p = (N²μ − w) / (N²μ + w), w = √(N² − sin²θ) (principal root),
+    A = 1 − |r|². The complex arithmetic is written out in reals: with N² = e1 + i e2
+    (e1 = n² − k², e2 = 2nk ≥ 0) and q = e1 − sin²θ, the root is w = a + ib with
+    a = √((|q + i e2| + q)/2), b = √((|q + i e2| − q)/2) (Re ≥ 0 and, as e2 ≥ 0, Im ≥ 0).
     """
-    sin2 = 1.0 - mu * mu
-    N2 = N * N
-    root = np.sqrt(N2 - sin2)  # principal branch
-    rs = (mu - root) / (mu + root)
-    rp = (N2 * mu - root) / (N2 * mu + root)
-    a_s = 1.0 - (rs.real * rs.real + rs.imag * rs.imag)
-    a_p = 1.0 - (rp.real * rp.real + rp.imag * rp.imag)
+    n = N.real
+    k = N.imag
+    e1 = n * n - k * k
+    e2 = 2.0 * n * k
+    q = e1 - (1.0 - mu * mu)
+    S = math.sqrt(q * q + e2 * e2)
+    a = math.sqrt(max(0.5 * (S + q), 0.0))
+    b = math.sqrt(max(0.5 * (S - q), 0.0))
+    b2 = b * b
+    rs2 = ((mu - a) * (mu - a) + b2) / ((mu + a) * (mu + a) + b2)
     if mode == MODE_FRESNEL_S:
-        return a_s
+        return 1.0 - rs2
+    xm = e1 * mu - a
+    ym = e2 * mu - b
+    xp = e1 * mu + a
+    yp = e2 * mu + b
+    rp2 = (xm * xm + ym * ym) / (xp * xp + yp * yp)
     if mode == MODE_FRESNEL_P:
-        return a_p
-    return 0.5 * (a_s + a_p)
+        return 1.0 - rp2
+    return 1.0 - 0.5 * (rs2 + rp2)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _bounce_kernel(o, d, w, prev, prim_raw, uu, vv, prim_map, tri, normal, index_N, mode,
                    A_const, lambert, rand, offset, w_cut, absorb, centre, inv_scale,
-                   absorbed_tri, stats, counts, o_out, d_out, w_out, prev_out, o32_out,
+                   dep_tri, dep_w, stats, counts, o_out, d_out, w_out, prev_out, o32_out,
                    d32_out):
     """Process one intersector answer for m live rays; write the surviving rays compacted.
 
@@ -168,14 +183,16 @@ def _bounce_kernel(o, d, w, prev, prim_raw, uu, vv, prim_map, tri, normal, index
     A_const float; lambert bool; rand (m, 2) float64 uniform (Lambert); offset float m;
     w_cut float W; absorb bool (False: final classification pass, hits are lost);
     centre (3,) float64 m, inv_scale float 1/m for the float32 copies.
-    Accumulated: absorbed_tri (n,) W; stats (6,) Kahan sums of escaped / cut / trapped W;
-    counts (2,) hits and self-hits. Outputs (first k rows): o_out, d_out, w_out, prev_out,
-    o32_out, d32_out (float32, scaled). Returns k.
+    Outputs: dep_tri (m,) int64 triangle given dep_w[i] W by ray i (−1: none); stats (6,)
+    accumulated Kahan sums of escaped / cut / trapped W; counts (2,) accumulated hits and
+    self-hits; the surviving rays in the first k rows of o_out, d_out, w_out, prev_out,
+    o32_out, d32_out (float32, shifted and scaled). Returns k. Releases the GIL.
     """
     m = o.shape[0]
     k = 0
     for i in range(m):
         p = prim_raw[i]
+        dep_tri[i] = -1
         if p < 0:
             _kahan_add(stats, _ESC, w[i])
             continue
@@ -198,7 +215,8 @@ def _bounce_kernel(o, d, w, prev, prim_raw, uu, vv, prim_map, tri, normal, index
         else:
             a = fresnel_absorptance_scalar(index_N[j], mu, mode)
         dep = w[i] * a
-        absorbed_tri[j] += dep
+        dep_tri[i] = j
+        dep_w[i] = dep
         w_new = w[i] - dep
         if w_new < w_cut:
             _kahan_add(stats, _CUT, w_new)
@@ -250,42 +268,36 @@ def _bounce_kernel(o, d, w, prev, prim_raw, uu, vv, prim_map, tri, normal, index
     return k
 
 
+@njit(cache=True, nogil=True)
+def _accumulate(dep_tri, dep_w, absorbed_tri):
+    """absorbed_tri[dep_tri[i]] += dep_w[i] for dep_tri[i] ≥ 0, serially in ray order."""
+    for i in range(dep_tri.shape[0]):
+        j = dep_tri[i]
+        if j >= 0:
+            absorbed_tri[j] += dep_w[i]
+
+
 # ---------------------------------------------------------------------------------------------
 # intersection engines
 # ---------------------------------------------------------------------------------------------
 class _EmbreeEngine:
-    """Embree (embreex) on the shifted and scaled float32 mesh, rays split over threads."""
+    """Embree (embreex) on the shifted and scaled float32 mesh. ``intersect`` releases the GIL
+    inside Embree, so chunks of rays can be intersected from several threads at once."""
 
-    def __init__(self, tri_scaled32: np.ndarray, n_threads: int):
+    def __init__(self, tri_scaled32: np.ndarray):
         from embreex import rtcore_scene
         from embreex.mesh_construction import TriangleMesh
 
         self.scene = rtcore_scene.EmbreeScene()
         TriangleMesh(self.scene, np.ascontiguousarray(tri_scaled32, dtype=np.float32))
-        self.n_threads = max(1, int(n_threads))
-        self.pool = ThreadPoolExecutor(self.n_threads) if self.n_threads > 1 else None
-
-    def _run(self, o32, d32):
-        res = self.scene.run(o32, d32, output=1)
-        return res["primID"], res["u"], res["v"]
 
     def intersect(self, o64, d64, o32, d32):
         """prim (m,) int32 (−1 miss), u, v (m,) float64 barycentric of the first hit."""
-        m = o32.shape[0]
-        if self.pool is None or m < 20_000:
-            p, u, v = self._run(o32, d32)
-        else:
-            bounds = np.linspace(0, m, self.n_threads + 1).astype(np.int64)
-            parts = list(self.pool.map(lambda ab: self._run(o32[ab[0]:ab[1]], d32[ab[0]:ab[1]]),
-                                       zip(bounds[:-1], bounds[1:])))
-            p = np.concatenate([q[0] for q in parts])
-            u = np.concatenate([q[1] for q in parts])
-            v = np.concatenate([q[2] for q in parts])
-        return p, u.astype(np.float64), v.astype(np.float64)
+        res = self.scene.run(o32, d32, output=1)
+        return res["primID"], res["u"].astype(np.float64), res["v"].astype(np.float64)
 
     def close(self):
-        if self.pool is not None:
-            self.pool.shutdown()
+        pass
 
 
 class _NumpyEngine:
@@ -442,44 +454,74 @@ def trace(triangles, temperature, beam: Beam, optics, *, n_rays: int, max_reflec
         inv_scale = 1.0 / extent
         offset = OFFSET_REL * extent
         if engine == "embree":
-            scaled = ((tri[prim_map] - centre) * inv_scale).astype(np.float32)
-            eng = _EmbreeEngine(scaled, n_threads)
+            eng = _EmbreeEngine(((tri[prim_map] - centre) * inv_scale).astype(np.float32))
         else:
             eng = _NumpyEngine(tri[prim_map])
+        pool = ThreadPoolExecutor(n_threads) if n_threads > 1 else None
         try:
             o, d = beam.sample(n_rays, seed=seed, sampling=sampling,
                                start_offset=beam.start_offset_before(tri))
-            w = np.full(n_rays, power / n_rays)
-            prev = np.full(n_rays, -1, dtype=np.int64)
-            o32 = ((o - centre) * inv_scale).astype(np.float32)
-            d32 = d.astype(np.float32)
-            bufs = (np.empty_like(o), np.empty_like(d), np.empty_like(w), np.empty_like(prev),
-                    np.empty_like(o32), np.empty_like(d32))
-            rng = np.random.Generator(np.random.PCG64([seed, 1]))
-            no_rand = np.zeros((0, 2))
+            cur = [o, d, np.full(n_rays, power / n_rays), np.full(n_rays, -1, dtype=np.int64),
+                   ((o - centre) * inv_scale).astype(np.float32), d.astype(np.float32)]
+            nxt = [np.empty_like(x) for x in cur]
+            dep_tri = np.empty(n_rays, dtype=np.int64)
+            dep_w = np.empty(n_rays)
+            # Fixed chunks, independent of the thread count: each keeps its rays in its own
+            # slice of the buffers through all bounces, with its own Lambert random stream
+            # and its own stats, so the result does not depend on n_threads.
+            starts = np.arange(0, n_rays, CHUNK_RAYS)
+            live = np.minimum(CHUNK_RAYS, n_rays - starts)
+            n_chunks = len(starts)
+            chunk_stats = np.zeros((n_chunks, 6))
+            chunk_counts = np.zeros((n_chunks, 2), dtype=np.int64)
+            rngs = [np.random.Generator(np.random.PCG64([seed, 1, c])) for c in range(n_chunks)]
             w_cut = float(min_power_fraction) * power / n_rays
-            m = n_rays
-            for bounce in range(int(max_reflections) + 2):
+            lambert = reflection == "lambert"
+            no_rand = np.zeros((0, 2))
+
+            def step(c, absorb):
+                a, m = starts[c], live[c]
                 if m == 0:
+                    return 0, 0.0
+                sl = slice(a, a + m)
+                t0 = time.perf_counter()
+                prim, u, v = eng.intersect(cur[0][sl], cur[1][sl], cur[4][sl], cur[5][sl])
+                t_eng = time.perf_counter() - t0
+                rand = rngs[c].random((m, 2)) if (lambert and absorb) else no_rand
+                k = _bounce_kernel(cur[0][sl], cur[1][sl], cur[2][sl], cur[3][sl], prim, u, v,
+                                   prim_map, tri, normal, index_N, mode, A_const,
+                                   lambert and absorb, rand, offset, w_cut, absorb, centre,
+                                   inv_scale, dep_tri[sl], dep_w[sl], chunk_stats[c],
+                                   chunk_counts[c], *(x[a:] for x in nxt))
+                return k, t_eng
+
+            for bounce in range(int(max_reflections) + 2):
+                if not live.any():
                     break
                 absorb = bounce <= max_reflections
-                t0 = time.perf_counter()
-                prim, u, v = eng.intersect(o[:m], d[:m], o32[:m], d32[:m])
-                engine_time += time.perf_counter() - t0
                 if _ray_log is not None:
-                    _ray_log.append((o32[:m].copy(), d32[:m].copy()))
-                n_segments += m
+                    _ray_log.append((np.concatenate([cur[4][a:a + m] for a, m in zip(starts, live)]),
+                                     np.concatenate([cur[5][a:a + m] for a, m in zip(starts, live)])))
+                n_segments += int(live.sum())
                 n_bounces += 1
-                lambert = reflection == "lambert" and absorb
-                rand = rng.random((m, 2)) if lambert else no_rand
-                m = _bounce_kernel(o[:m], d[:m], w[:m], prev[:m], prim, u, v, prim_map, tri, normal, index_N,
-                                   mode, A_const, lambert, rand, offset, w_cut, absorb, centre,
-                                   inv_scale, absorbed_tri, stats, counts, *bufs)
-                new = bufs
-                bufs = (o, d, w, prev, o32, d32)
-                o, d, w, prev, o32, d32 = new
+                jobs = range(n_chunks)
+                out = (list(pool.map(lambda c: step(c, absorb), jobs)) if pool is not None
+                       else [step(c, absorb) for c in jobs])
+                for c in jobs:  # deposits in chunk order: deterministic sums
+                    a, m = starts[c], live[c]
+                    if m and absorb:
+                        _accumulate(dep_tri[a:a + m], dep_w[a:a + m], absorbed_tri)
+                live = np.array([k for k, _ in out], dtype=np.int64)
+                engine_time += sum(t for _, t in out)
+                cur, nxt = nxt, cur
         finally:
+            if pool is not None:
+                pool.shutdown()
             eng.close()
+        for c in range(n_chunks):
+            for i in (_ESC, _CUT, _MAX):
+                _kahan_add(stats, i, chunk_stats[c, i])
+        counts += chunk_counts.sum(axis=0)
 
     intensity = np.zeros(n_tri)
     intensity[~zero] = absorbed_tri[~zero] / area[~zero]
