@@ -238,6 +238,16 @@ class Simulation:
         self.heat_source_on = True
         self._rates_valid = False
 
+    def refresh(self) -> None:
+        """Call after changing particle fields by hand (h, x, v, rho, phase, kind, ...):
+        masks, temperatures and the rates are recomputed before the next step."""
+        self._allocate()
+        self._update_masks()
+        if self.has_thermal:
+            self._thermal(self.particles.h)
+        self._disp_bound = math.inf
+        self._rates_valid = False
+
     def add_permute_listener(self, fn) -> None:
         """``fn(order)`` is called whenever particles are reordered or deleted
         (new row r = old row ``order[r]``)."""
