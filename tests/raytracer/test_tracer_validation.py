@@ -147,3 +147,47 @@ def test_gaussian_intensity_map():
     # total absorbed: the plate holds erf(1.5 sqrt 2)^2 of the Gaussian's power
     frac = erf(1.5 * np.sqrt(2)) ** 2
     assert res.absorbed_W == pytest.approx(A * P * frac, rel=3e-3)
+
+
+@pytest.mark.validation
+def test_lambert_directions_are_cosine_weighted_on_the_incident_side():
+    from raytracer_client.tracer import _bounce_kernel
+
+    m = 200_000
+    tri = np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0]]], dtype=float)
+    normal = np.array([[0.0, 0.0, 1.0]])
+    for dz, side in ((-1.0, 1.0), (1.0, -1.0)):  # rays from above and from below
+        o = np.zeros((m, 3))
+        d = np.tile([0.0, 0.0, dz], (m, 1))
+        outs = [np.empty((m, 3)), np.empty((m, 3)), np.empty(m), np.empty(m, dtype=np.int64),
+                np.empty((m, 3), dtype=np.float32), np.empty((m, 3), dtype=np.float32)]
+        rand = np.random.default_rng(0).random((m, 2))
+        k = _bounce_kernel(o, d, np.ones(m), np.full(m, -1), np.zeros(m, dtype=np.int32),
+                           np.full(m, 0.25), np.full(m, 0.25), np.zeros(1, dtype=np.int64), tri,
+                           normal, np.zeros(1, dtype=np.complex128), 0, 0.5, True, rand, 1e-6,
+                           0.0, True, np.zeros(3), 1.0, np.empty(m, dtype=np.int64),
+                           np.empty(m), np.zeros(6), np.zeros(2, dtype=np.int64), *outs)
+        assert k == m
+        cos = outs[1][:, 2] * side
+        assert cos.min() >= 0.0  # reflected into the half-space the ray came from
+        assert np.mean(cos) == pytest.approx(2 / 3, abs=3e-3)  # ∫cos² / ∫cos over hemisphere
+        assert np.mean(cos**2) == pytest.approx(1 / 2, abs=3e-3)
+        np.testing.assert_allclose(outs[0][:, 2], side * 1e-6)  # offset on the incident side
+        assert abs(np.mean(outs[1][:, 0])) < 5e-3 and abs(np.mean(outs[1][:, 1])) < 5e-3
+
+
+@pytest.mark.validation
+def test_focused_beam_on_plate_below_waist():
+    # plate one Rayleigh length past the waist: w = √2 w0; a square of half-width w(z) holds
+    # erf(√2)² of the power
+    w0, m2, lam = 50e-6, 2.0, 1.064e-6
+    zr = np.pi * w0**2 / (m2 * lam)
+    z_plate = -1e-3
+    beam = Beam(10.0, 2 * w0, waist_z=z_plate + zr, m2=m2, wavelength_m=lam)
+    wz = beam.radius_at(z_plate)
+    assert wz == pytest.approx(np.sqrt(2) * w0)
+    res = trace(plate(wz, wz, z=z_plate), 300.0, beam, ConstantAbsorptivity(1.0), n_rays=65536,
+                sampling="sobol", seed=3)
+    assert res.absorbed_W == pytest.approx(10.0 * erf(np.sqrt(2)) ** 2, rel=2e-3)
+    # a collimated beam of the same spot diameter would put erf(2)² on it instead
+    assert abs(erf(np.sqrt(2)) ** 2 - erf(2.0) ** 2) > 0.05
