@@ -407,7 +407,10 @@ def trace(triangles, temperature, beam: Beam, optics, *, n_rays: int, max_reflec
     engine : ``"embree"`` (the engine) or ``"numpy"`` (brute-force float64, slow reference).
     min_power_fraction : float in [0, 1). A ray below this fraction of its initial power ends
         and its remaining power is booked lost.
-    n_threads : threads for Embree (default: the CPUs available to this process).
+    n_threads : worker threads (default: the CPUs available to this process); each runs
+        Embree and the bounce kernel on its chunks of rays. The result does not depend on it.
+    _ray_log : benchmark hook: if a list, the float32 (origins, directions) of every bounce's
+        live rays are appended to it (``benchmarks/raytrace.py`` replays them on raw Embree).
 
     Returns
     -------
