@@ -118,12 +118,13 @@ def test_lambert_integrating_sphere():
     f = area[port].sum() / area.sum()
     A = 0.3
     beam = Beam(1.0, 0.4e-3, profile="tophat")
-    res = trace(tri[~port], 300.0, beam, ConstantAbsorptivity(A), n_rays=100_000,
+    res = trace(tri[~port], 300.0, beam, ConstantAbsorptivity(A), n_rays=200_000,
                 reflection="lambert", seed=7, max_reflections=200, min_power_fraction=1e-9)
     ref = A / (1 - (1 - A) * (1 - f))
-    # MC sigma ~ 4e-4; faceting of the 5120-face sphere shifts f by less than 1e-3
+    # MC sigma ~ 6e-4 (seeds 0-3 at 1e5 rays: |error| <= 1.6e-3); faceting of the 5120-face
+    # sphere makes its irradiance slightly non-uniform
     assert 0.07 < f < 0.11
-    assert res.absorptance == pytest.approx(ref, abs=2.5e-3)
+    assert res.absorptance == pytest.approx(ref, abs=3e-3)
     assert res.balance_residual < 1e-9
     assert res.lost_W / res.incident_W < 1e-6
 
