@@ -129,8 +129,9 @@ def test_error_falls_as_inverse_sqrt_n_and_faster_with_sobol():
         rms[sampling] = np.sqrt(np.mean(np.square(err), axis=1))
     slope_random = np.polyfit(np.log(ns), np.log(rms["random"]), 1)[0]
     slope_sobol = np.polyfit(np.log(ns), np.log(rms["sobol"]), 1)[0]
+    # over five disjoint seed sets: random slopes -0.43 .. -0.58, Sobol -0.69 .. -0.87
     assert -0.65 < slope_random < -0.35
-    assert slope_sobol < -0.7
+    assert slope_sobol < -0.6 and slope_sobol < slope_random - 0.1
     assert rms["sobol"][-1] < 0.2 * rms["random"][-1]
 
 
