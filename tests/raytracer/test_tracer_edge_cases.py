@@ -35,7 +35,7 @@ def test_seed_determinism_and_thread_independence():
     tri = cone_cavity(150e-6, 400e-6, 32, 8, rim=400e-6)
     beam = Beam(100.0, 200e-6)
     for refl in ("specular", "lambert"):
-        kw = dict(n_rays=50_000, seed=9, reflection=refl)
+        kw = dict(n_rays=140_000, seed=9, reflection=refl)  # three chunks of rays
         one = trace(tri, 300.0, beam, FE, n_threads=1, **kw)
         two = trace(tri, 300.0, beam, FE, n_threads=2, **kw)
         assert np.array_equal(one.absorbed_per_triangle, two.absorbed_per_triangle)
