@@ -8,7 +8,7 @@ state of every particle (``docs/internals.md``):
 
 [CM99] P.W. Cleary, J.J. Monaghan, J. Comput. Phys. 148 (1999) 227, eq. (4.5)
 (Brookshaw's second derivative with the harmonic mean of the conductivities, which
-keeps the flux continuous across a jump in k).  ``eta^2 = 0.01 h^2``.  The temperature
+keeps the flux continuous across a jump in k).  ``eta^2 = HEAT_ETA2 h^2``.  The temperature
 T(h) and the conductivity k(T) come from ``sph_server.enthalpy`` (one function each),
 so temperature-dependent k and c and latent heat enter only through them.
 
@@ -23,6 +23,12 @@ from numba import njit, prange
 
 from sph_server.kernels import kernel_dw_over_r
 from sph_server.particles import HEAT_ADIABATIC, HEAT_FIXED, HEAT_FREE  # noqa: F401
+
+#: eta^2 / h^2 in the conduction term.  It only guards r -> 0 (particles never coincide
+#: on a lattice); the 0.01 customary for artificial viscosity would bias the nearest
+#: neighbours' flux by eta^2/dx^2 = 1.7 % at h = 1.3 dx, an error that does not fall
+#: with resolution (measured: the Gaussian-pulse error then stalls at 0.12 %).
+HEAT_ETA2 = 1e-4
 
 try:  # the enthalpy-temperature relation belongs to the phase-change work
     from sph_server.enthalpy import conductivity as _conductivity
@@ -59,7 +65,7 @@ def heat_rates(x, m, rho, T, k, heat_bc, nbr_start, nbr_idx, h, kernel, sigma, o
     out_dh : (n,) float64, W/kg — zero for fixed and adiabatic particles.
     """
     n, dim = x.shape
-    eta2 = 0.01 * h * h
+    eta2 = HEAT_ETA2 * h * h
     r2max = 4.0 * h * h
     for i in prange(n):
         out_dh[i] = 0.0

@@ -48,7 +48,7 @@ from __future__ import annotations
 
 from numba import njit, prange
 
-from sph_server.heat_conduction import HEAT_ADIABATIC, HEAT_FREE, heat_pair
+from sph_server.heat_conduction import HEAT_ADIABATIC, HEAT_ETA2, HEAT_FREE, heat_pair
 from sph_server.kernels import kernel_dw_over_r
 
 
@@ -110,6 +110,7 @@ def fluid_rates(x, v, m, rho, rho_eff, p, v_visc, mobile, nbr_start, nbr_idx,
     """
     n, dim = x.shape
     eta2 = 0.01 * h * h
+    eta2_heat = HEAT_ETA2 * h * h
     r2max = 4.0 * h * h
     for i in prange(n):
         mob = mobile[i]
@@ -140,7 +141,7 @@ def fluid_rates(x, v, m, rho, rho_eff, p, v_visc, mobile, nbr_start, nbr_idx,
             r = r2 ** 0.5
             F = kernel_dw_over_r(r, h, sigma, kernel)
             if heat_i and heat_bc[j] != HEAT_ADIABATIC:
-                dh += heat_pair(m[j], rho_i, rho[j], k[i], k[j], T[i], T[j], F, r2, eta2)
+                dh += heat_pair(m[j], rho_i, rho[j], k[i], k[j], T[i], T[j], F, r2, eta2_heat)
             if not mob:
                 continue
             rho_j = rho_eff[j]
