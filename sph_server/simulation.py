@@ -110,6 +110,7 @@ class Simulation:
         self.terms = []
         self._permute_listeners = []
         self.heat_source_on = False
+        self._trial_dt = 0.0
         self._setup_physics()
         self.nbr_start = None
         self.nbr_idx = None
@@ -408,6 +409,7 @@ class Simulation:
             np.copyto(self.h0, p.h)
         sv = self.scene.solver
         for attempt in range(sv.max_retries + 1):
+            self._trial_dt = dt  # readable by terms during the evaluation
             bound = self._motion_bound(dt)
             predict(p.x, p.v, p.rho, p.h if self.has_thermal else _EMPTY1, self.a,
                     self.drho, self.dh, self.mobile, self.heat_free, dt)
