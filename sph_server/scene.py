@@ -52,6 +52,12 @@ class PhysicsConfig:
     laminar_viscosity : bool — Morris' laminar term (fluid.nu). Default false.
     delta_sph : bool — Molteni-Colagrossi density diffusion (fluid.delta). Default false.
     no_slip_walls : bool — Adami no-slip (else free-slip) in the viscous terms. Default false.
+    phase_change : bool — melting, solidification, evaporation with deletion (paper §2.1).
+    recoil : bool — recoil pressure on evaporating surface particles (paper §2.2).
+    recoil_mode : str — "increment" (default, Δt-consistent Q_s) or "eq4" (paper eq. 4).
+    surface_tension : bool — CSF curvature force with σ(T).
+    marangoni : bool — thermocapillary force along the surface (needs surface_tension).
+    ambient_pressure : float, Pa — p_a of eqs. 3 and 5. Default 101325.
     """
 
     fluid: bool = True
@@ -61,9 +67,22 @@ class PhysicsConfig:
     laminar_viscosity: bool = False
     delta_sph: bool = False
     no_slip_walls: bool = False
+    phase_change: bool = False
+    recoil: bool = False
+    recoil_mode: str = "increment"
+    surface_tension: bool = False
+    marangoni: bool = False
+    ambient_pressure: float = 101325.0
 
     def validate(self, err):
-        pass
+        if self.recoil_mode not in ("increment", "eq4"):
+            err("recoil_mode", f"must be 'increment' or 'eq4', got {self.recoil_mode!r}")
+        if self.recoil and not self.phase_change:
+            err("recoil", "needs physics.phase_change = true (evaporation drives the recoil)")
+        if self.marangoni and not self.surface_tension:
+            err("marangoni", "needs physics.surface_tension = true")
+        if not (self.ambient_pressure >= 0 and math.isfinite(self.ambient_pressure)):
+            err("ambient_pressure", f"must be >= 0 Pa, got {self.ambient_pressure}")
 
 
 @dataclass(frozen=True)
@@ -218,12 +237,120 @@ class BoxConfig:
             err("hydrostatic", "only a fluid box can start hydrostatic")
 
 
+@dataclass(frozen=True)
+class LaserConfig:
+    """``[laser]``: the beam and the ray tracer's settings (a scene without it needs no client).
+
+    power_W : float, W (>= 0). spot_diameter_m : float, m (> 0) — gaussian: 2w (1/e²);
+        tophat: the disk's full diameter.
+    profile : "gaussian" (default) or "tophat".
+    position : 3 floats, m — a point on the beam axis at t = 0; default: above the centre of
+        the top face of the particle boxes.
+    velocity : 3 floats, m/s — welding speed (the beam moves); default at rest.
+    waist_z : float, m — focus plane for a focused beam; default collimated.
+    m2 : float — beam quality M². wavelength_m : float, m. Default 1.064e-6.
+    optics : str — optics table name ("iron", "aluminium") or CSV path; default: the
+        material's table. absorptivity : float — constant absorptance instead of a table.
+    polarisation : "unpolarised" (default), "circular", "s", "p".
+    n_rays, max_reflections, seed : ints — Monte-Carlo settings (defaults 100000, 50, 0).
+    reflection : "specular" (default) or "lambert". sampling : "random" (default) or "sobol".
+    """
+
+    power_W: float = -1.0
+    spot_diameter_m: float = 0.0
+    profile: str = "gaussian"
+    position: tuple[float, ...] | None = None
+    velocity: tuple[float, ...] | None = None
+    waist_z: float | None = None
+    m2: float = 1.0
+    wavelength_m: float = 1.064e-6
+    optics: str = ""
+    absorptivity: float | None = None
+    polarisation: str = "unpolarised"
+    n_rays: int = 100_000
+    max_reflections: int = 50
+    seed: int = 0
+    reflection: str = "specular"
+    sampling: str = "random"
+
+    def validate(self, err):
+        if not (self.power_W >= 0 and math.isfinite(self.power_W)):
+            err("power_W", f"is required and must be >= 0 W, got {self.power_W}")
+        if not (self.spot_diameter_m > 0 and math.isfinite(self.spot_diameter_m)):
+            err("spot_diameter_m", f"is required and must be > 0 m, got {self.spot_diameter_m}")
+        if self.profile not in ("gaussian", "tophat"):
+            err("profile", f"must be 'gaussian' or 'tophat', got {self.profile!r}")
+        for key in ("position", "velocity"):
+            val = getattr(self, key)
+            if val is not None and (len(val) != 3 or not all(math.isfinite(v) for v in val)):
+                err(key, f"must be 3 finite numbers, got {val}")
+        if not self.m2 >= 1.0:
+            err("m2", f"must be >= 1, got {self.m2}")
+        if not self.wavelength_m > 0:
+            err("wavelength_m", f"must be > 0, got {self.wavelength_m}")
+        if self.absorptivity is not None and not 0 <= self.absorptivity <= 1:
+            err("absorptivity", f"must be in [0, 1], got {self.absorptivity}")
+        if self.polarisation not in ("unpolarised", "circular", "s", "p"):
+            err("polarisation", f"must be unpolarised, circular, s or p, got {self.polarisation!r}")
+        if not 1 <= self.n_rays <= 50_000_000:
+            err("n_rays", f"must be in [1, 5e7], got {self.n_rays}")
+        if not 0 <= self.max_reflections <= 10_000:
+            err("max_reflections", f"must be in [0, 10000], got {self.max_reflections}")
+        if self.seed < 0:
+            err("seed", f"must be >= 0, got {self.seed}")
+        if self.reflection not in ("specular", "lambert"):
+            err("reflection", f"must be 'specular' or 'lambert', got {self.reflection!r}")
+        if self.sampling not in ("random", "sobol"):
+            err("sampling", f"must be 'random' or 'sobol', got {self.sampling!r}")
+
+
+@dataclass(frozen=True)
+class CouplingConfig:
+    """``[coupling]``: the exchange with the ray tracer (paper §4).
+
+    exchange_interval_s : float, s — simulated time between surfaces. Default 1e-4 (paper).
+    cone_angle_deg : float — scan-cone apex angle of the surface detection. Default 60.
+    region_radius_m : float, m — surface detection and reconstruction only within this
+        distance of the beam axis; default 2 spot diameters.
+    reconstruction : "delaunay" (the paper's, convex craters) or "marching_cubes" (keeps
+        undercuts). Default "delaunay".
+    intensity_threshold : float, W/m² — triangles below it make no heat source. Default 100.
+    min_reach_dx : float — heat-source reach is max(2 r_s, min_reach_dx · dx). Default 1.0.
+    surface_z : float, m — the original surface, from which depth is measured; default the
+        top of the particle boxes.
+    """
+
+    exchange_interval_s: float = 1e-4
+    cone_angle_deg: float = 60.0
+    region_radius_m: float | None = None
+    reconstruction: str = "delaunay"
+    intensity_threshold: float = 100.0
+    min_reach_dx: float = 1.0
+    surface_z: float | None = None
+
+    def validate(self, err):
+        if not (self.exchange_interval_s > 0 and math.isfinite(self.exchange_interval_s)):
+            err("exchange_interval_s", f"must be > 0 s, got {self.exchange_interval_s}")
+        if not 0 < self.cone_angle_deg < 180:
+            err("cone_angle_deg", f"must be in (0, 180), got {self.cone_angle_deg}")
+        if self.region_radius_m is not None and not self.region_radius_m > 0:
+            err("region_radius_m", f"must be > 0 m, got {self.region_radius_m}")
+        if self.reconstruction not in ("delaunay", "marching_cubes"):
+            err("reconstruction", f"must be 'delaunay' or 'marching_cubes', got {self.reconstruction!r}")
+        if not self.intensity_threshold >= 0:
+            err("intensity_threshold", f"must be >= 0 W/m², got {self.intensity_threshold}")
+        if not self.min_reach_dx >= 0:
+            err("min_reach_dx", f"must be >= 0, got {self.min_reach_dx}")
+
+
 #: section name -> dataclass; add a section with register_section
 SECTIONS: dict[str, type] = {
     "physics": PhysicsConfig,
     "fluid": FluidConfig,
     "solver": SolverConfig,
     "output": OutputConfig,
+    "laser": LaserConfig,
+    "coupling": CouplingConfig,
 }
 
 _TOP_KEYS = {"version": int, "name": str, "dim": int, "end_time": float, "material": str}
@@ -424,6 +551,15 @@ def scene_from_dict(doc: dict, path: str = "<dict>") -> Scene:
             err("box", "physics.fluid is on but no box has kind = 'fluid'")
     if physics.heat_conduction and "material" not in top:
         err("material", "is required when physics.heat_conduction is on")
+    if (physics.phase_change or sections.get("laser") is not None) and "material" not in top:
+        err("material", "is required for phase change and for a laser")
+    if sections.get("laser") is not None:
+        if dim != 3:
+            err("dim", "a scene with [laser] must be 3D (the ray tracer traces 3D surfaces)")
+        if not physics.heat_conduction:
+            err("physics.heat_conduction", "must be true in a scene with [laser]")
+    elif sections.get("coupling") is not None:
+        err("coupling", "a [coupling] table needs a [laser] table")
 
     return Scene(
         name=top["name"], dim=dim, end_time=top["end_time"], material=top.get("material"),

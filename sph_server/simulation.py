@@ -216,6 +216,18 @@ class Simulation:
             self.heat_free[:] = 0
 
     # ------------------------------------------------------------------ hooks
+    def refresh_masks(self) -> None:
+        """Recompute the mobile / heat masks after phases changed outside a step."""
+        if self.particles.n != self._n_alloc:
+            self._allocate()
+        self._update_masks()
+        self._rates_valid = False
+
+    def refresh_neighbours(self) -> None:
+        """Build the neighbour list now (it is otherwise built lazily by :meth:`step`)."""
+        self._rebuild_neighbours()
+        self._rates_valid = False
+
     def register_term(self, term) -> None:
         """Add a physics term: object with ``name`` and ``add_rates(sim, a, dh)``;
         optional ``dt_limit(sim) -> float`` (s) and ``on_permute(order)``."""

@@ -84,19 +84,19 @@ def test_missing_requirements(tmp_path):
 
 def test_new_section_is_one_dataclass_and_one_entry(tmp_path, monkeypatch):
     @dataclass(frozen=True)
-    class LaserConfig:
+    class ProbeConfig:
         power: float = 0.0
 
         def validate(self, err):
             if self.power < 0:
                 err("power", "must be >= 0")
 
-    monkeypatch.setitem(S.SECTIONS, "laser", LaserConfig)
+    monkeypatch.setitem(S.SECTIONS, "probe", ProbeConfig)
     sc = S.load_scene(_write(tmp_path, GOOD))
-    assert sc.sections["laser"] is None
-    sc = S.load_scene(_write(tmp_path, GOOD + "[laser]\npower = 3000.0\n"))
-    assert sc.sections["laser"].power == 3000.0
-    with pytest.raises(S.SceneError, match="'laser.power' must be >= 0"):
-        S.load_scene(_write(tmp_path, GOOD + "[laser]\npower = -1.0\n"))
-    with pytest.raises(S.SceneError, match="'laser.spot'"):
-        S.load_scene(_write(tmp_path, GOOD + "[laser]\nspot = 1.0\n"))
+    assert sc.sections["probe"] is None
+    sc = S.load_scene(_write(tmp_path, GOOD + "[probe]\npower = 3000.0\n"))
+    assert sc.sections["probe"].power == 3000.0
+    with pytest.raises(S.SceneError, match="'probe.power' must be >= 0"):
+        S.load_scene(_write(tmp_path, GOOD + "[probe]\npower = -1.0\n"))
+    with pytest.raises(S.SceneError, match="'probe.spot'"):
+        S.load_scene(_write(tmp_path, GOOD + "[probe]\nspot = 1.0\n"))
