@@ -94,3 +94,26 @@ def first_nonfinite(a):
         if not np.isfinite(a[i]):
             return i
     return -1
+
+
+@njit(cache=True)
+def max_speed_accel(v, a, mobile):
+    """(|v|max m/s, |a|max m/s^2) over mobile particles; (0, 0) if none.
+
+    v, a : (n, dim) float64; mobile : (n,) int8.
+    """
+    n, dim = v.shape
+    v2 = 0.0
+    a2 = 0.0
+    for i in range(n):
+        if mobile[i]:
+            sv = 0.0
+            sa = 0.0
+            for d in range(dim):
+                sv += v[i, d] * v[i, d]
+                sa += a[i, d] * a[i, d]
+            if sv > v2:
+                v2 = sv
+            if sa > a2:
+                a2 = sa
+    return v2 ** 0.5, a2 ** 0.5

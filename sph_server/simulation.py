@@ -31,7 +31,8 @@ import numpy as np
 from sph_server import particles as P
 from sph_server.boundary import extrapolate_boundary
 from sph_server.heat_conduction import diffusion_dt, heat_rates
-from sph_server.integrator import SolverError, correct, first_nonfinite, predict, select_dt
+from sph_server.integrator import (SolverError, correct, first_nonfinite, max_speed_accel,
+                                   predict, select_dt)
 from sph_server.kernels import SUPPORT_FACTOR, kernel_code, kernel_sigma
 from sph_server.neighbours import build_cell_list, cell_order
 from sph_server.wcsph import fluid_rates, tait_density, tait_pressures
@@ -355,11 +356,8 @@ class Simulation:
         """Current dt limits, name -> s (see ``sph_server.integrator``)."""
         sv = self.scene.solver
         lim = {}
-        mob = self.mobile.view(bool)
-        if self.fluid_on and np.any(mob):
-            v = self.particles.v[mob]
-            vmax = float(np.sqrt(np.max(np.einsum("ij,ij->i", v, v))))
-            amax = float(np.sqrt(np.max(np.einsum("ij,ij->i", self.a[mob], self.a[mob]))))
+        vmax, amax = max_speed_accel(self.particles.v, self.a, self.mobile)
+        if self.fluid_on and np.any(self.mobile):
             lim["acoustic"] = sv.cfl * self.h / (self.c0 + vmax)
             if amax > 0:
                 lim["force"] = sv.force_factor * math.sqrt(self.h / amax)
@@ -377,12 +375,7 @@ class Simulation:
 
     def _motion_bound(self, dt):
         """Upper bound on any particle's displacement in a step of dt (m)."""
-        mob = self.mobile.view(bool)
-        if not np.any(mob):
-            return 0.0
-        v = self.particles.v[mob]
-        vmax = float(np.sqrt(np.max(np.einsum("ij,ij->i", v, v))))
-        amax = float(np.sqrt(np.max(np.einsum("ij,ij->i", self.a[mob], self.a[mob]))))
+        vmax, amax = max_speed_accel(self.particles.v, self.a, self.mobile)
         return dt * (vmax + 0.5 * dt * amax)
 
     def step(self, t_limit: float = math.inf) -> float:
