@@ -547,7 +547,7 @@ def scene_from_dict(doc: dict, path: str = "<dict>") -> Scene:
             err("fluid.rho0", "is required when physics.fluid is on and no material is given")
         if physics.laminar_viscosity and fluid.nu is None and "material" not in top:
             err("fluid.nu", "is required for laminar viscosity when no material is given")
-        if not any(b.kind == "fluid" for b in boxes):
+        if not any(b.kind == "fluid" for b in boxes) and not physics.phase_change:
             err("box", "physics.fluid is on but no box has kind = 'fluid'")
     if physics.heat_conduction and "material" not in top:
         err("material", "is required when physics.heat_conduction is on")

@@ -1,0 +1,406 @@
+"""Run a scene: SPH alone, or co-simulated with the ray tracer (paper §4, Fig. 2).
+
+A scene without ``[laser]`` runs the SPH solver alone (``sph_server.output.run_scene``); no
+client is needed. A scene with ``[laser]`` runs the exchange loop, every
+``coupling.exchange_interval_s`` of simulated time (default 0.1 ms as in the paper):
+
+1. surface detection near the beam (cover vector + scan cone, eqs. 11–12);
+2. surface reconstruction (the paper's 2D Delaunay lifted in z, or marching cubes of the
+   colour function, which keeps undercuts); per-triangle temperature;
+3. the surface (binary STL + temperatures + beam state) goes to the client, the absorbed
+   intensity per triangle comes back (``sph_server.coupling.ExchangeServer``);
+4. heat sources (eqs. 8–10): W/kg per particle, held for the interval;
+5. SPH steps to the next exchange time, with phase change, evaporation and recoil after /
+   inside every step.
+
+The energy book of ``summary.json``: ``laser_J`` (P·t), ``absorbed_J`` (what the tracer
+absorbed), ``escaped_J`` / ``lost_J`` (the tracer's), ``source_lost_J`` (absorbed power that
+found no particle or was below the threshold), ``deposited_J`` (Σ over steps of dt Σ m q over
+the particles that received it), ``enthalpy_gain_J``, ``evaporated_J`` and
+``residual_rel = (enthalpy_gain + evaporated − deposited) / deposited``. The SPH side conserves
+energy exactly, so the residual is round-off unless something is wrong.
+
+A run is a pure function of its scene file (and seeds): it writes only into its output folder.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from sph_server import particles as P
+from sph_server.heat_sources import deposit, triangle_centroids_areas
+from sph_server.keyhole_measures import measure_keyhole
+from sph_server.melt_physics import HeatingLimit, PhaseChangeStep
+from sph_server.output import (CHECKPOINT_NAME, CheckpointError, _atomic_write_text, read_checkpoint,
+                               run_scene, write_checkpoint, write_pvd, write_resolved_scene, write_vtu)
+from sph_server.scene import load_scene
+from sph_server.simulation import Simulation
+from sph_server.surface_detection import detect_surface
+from sph_server.surface_reconstruction import reconstruct_delaunay, reconstruct_marching_cubes
+
+
+def run(scene_path, out_dir, *, endpoint="tcp://127.0.0.1:5555", resume=False, allow_remote=False,
+        peer_timeout_s=30.0, client_wait_s=600.0, on_listen=None, on_progress=None) -> dict:
+    """Run ``scene_path`` into ``out_dir``; returns the summary (also ``summary.json``)."""
+    scene = load_scene(scene_path)
+    if scene.sections.get("laser") is None and not scene.physics.phase_change:
+        if on_listen is not None:
+            on_listen(None, False)
+        return run_scene(scene_path, out_dir, resume=resume)
+    from sph_server.coupling import ExchangeServer
+
+    run_ = CoupledRun(scene, out_dir, resume=resume)
+    server = None
+    if run_.laser is not None:
+        server = ExchangeServer(run_.welcome(), endpoint, allow_remote=allow_remote,
+                                peer_timeout_s=peer_timeout_s, client_wait_s=client_wait_s)
+        if on_listen is not None:
+            on_listen(server.address, True)
+    elif on_listen is not None:
+        on_listen(None, False)
+    try:
+        summary = run_.run(server, on_progress)
+    finally:
+        if server is not None:
+            server.close({"steps": run_.sim.stats.steps, "sim_time_s": run_.sim.t})
+    return summary
+
+
+# ---------------------------------------------------------------------------------------------
+def read_optics_csv(path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A ``temperature_K,n,k`` table ('#' lines skipped) as three float64 arrays.
+
+    The ray tracer interprets it (``raytracer_client.optics.OpticsTable``); the server only
+    checks its shape and sends it in the welcome, so a user's table reaches every client.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"optics table {path} does not exist")
+    lines = [ln for ln in path.read_text().splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines or [h.strip() for h in lines[0].split(",")] != ["temperature_K", "n", "k"]:
+        raise ValueError(f"{path}: the first line must be the header 'temperature_K,n,k'")
+    try:
+        rows = np.array([[float(v) for v in ln.split(",")] for ln in lines[1:]], dtype=np.float64)
+    except ValueError:
+        raise ValueError(f"{path}: every row must be three numbers") from None
+    if rows.ndim != 2 or rows.shape[1] != 3 or len(rows) == 0 or not np.isfinite(rows).all():
+        raise ValueError(f"{path}: needs at least one row of three finite numbers")
+    return rows[:, 0].copy(), rows[:, 1].copy(), rows[:, 2].copy()
+
+
+@dataclass
+class EnergyBook:
+    """Energies in J, accumulated over the run (see the module docstring)."""
+
+    laser_J: float = 0.0
+    absorbed_J: float = 0.0
+    escaped_J: float = 0.0
+    lost_J: float = 0.0
+    source_lost_J: float = 0.0
+    deposited_J: float = 0.0
+    enthalpy_initial_J: float = 0.0
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def _total_enthalpy(sim) -> float:
+    p = sim.particles
+    return float(np.sum(p.m * p.h))
+
+
+class CoupledRun:
+    """The exchange loop of one scene with a laser (or phase change without a laser)."""
+
+    def __init__(self, scene, out_dir, resume=False):
+        self.scene = scene
+        self.out = Path(out_dir)
+        (self.out / "frames").mkdir(parents=True, exist_ok=True)
+        (self.out / "surfaces").mkdir(exist_ok=True)
+        write_resolved_scene(self.out, scene)
+        self.laser = scene.sections.get("laser")
+        self.cfg = scene.sections.get("coupling")
+        if self.cfg is None:
+            from sph_server.scene import CouplingConfig
+
+            self.cfg = CouplingConfig()
+        self.wall0 = time.perf_counter()
+        self.wall_before = 0.0
+        self.book = EnergyBook()
+        self.keyhole: list[dict] = []
+        self.exchanges: list[dict] = []
+        self.pvd: list = []
+        self.frame_index = 0
+        self.k = 0
+        ckpt = self.out / CHECKPOINT_NAME
+        if resume:
+            state, meta = read_checkpoint(ckpt)
+            if meta.get("scene_name") != scene.name:
+                raise CheckpointError(f"{ckpt} belongs to scene {meta.get('scene_name')!r}, not {scene.name!r}")
+            self.sim = Simulation.from_state(scene, state, meta["stats"])
+            r = meta["runner"]
+            self.k, self.frame_index = r["k"], r["frame_index"]
+            self.book = EnergyBook(**r["book"])
+            self.keyhole, self.exchanges = r["keyhole"], r["exchanges"]
+            self.pvd = [tuple(e) for e in r["pvd"]]
+            self.n_initial = r["particles_initial"]
+            self.wall_before = r["wall_s"]
+            evap = r["evaporated"]
+        else:
+            self.sim = Simulation.from_scene(scene)
+            self.n_initial = self.sim.particles.n
+            self.book.enthalpy_initial_J = _total_enthalpy(self.sim)
+            evap = None
+        sim = self.sim
+        self.phase = PhaseChangeStep(sim) if scene.physics.phase_change else None
+        if self.phase is not None and evap is not None:
+            self.phase.evaporated_mass, self.phase.evaporated_energy, self.phase.evaporated_count = evap
+        self.recoil = None
+        if scene.physics.recoil:
+            from sph_server.enthalpy import thermo_params_table
+            from sph_server.recoil_force import RecoilPressure
+
+            self.recoil = RecoilPressure(sim.materials, thermo_params_table(sim.materials),
+                                         scene.physics.ambient_pressure,
+                                         math.radians(self.cfg.cone_angle_deg), scene.physics.recoil_mode)
+            sim.register_term(self.recoil)
+            self.recoil.after_step(sim)
+        if scene.physics.surface_tension:
+            from sph_server.surface_tension import SurfaceTensionCSF
+
+            sim.register_term(SurfaceTensionCSF.from_material(sim.materials[0],
+                                                              marangoni=scene.physics.marangoni))
+        if self.laser is not None or scene.physics.phase_change:
+            sim.register_term(HeatingLimit(sim.params_table))
+        self._geometry()
+        self.warnings: list[str] = []
+
+    # ------------------------------------------------------------------ geometry of the beam
+    def _geometry(self):
+        boxes = [b for b in self.scene.boxes if b.kind != "wall"] or list(self.scene.boxes)
+        lo = np.min([b.lower for b in boxes], axis=0)
+        hi = np.max([b.upper for b in boxes], axis=0)
+        self.z0 = self.cfg.surface_z if self.cfg.surface_z is not None else float(hi[-1])
+        if self.laser is None:
+            return
+        L = self.laser
+        self.beam_pos0 = np.array(L.position if L.position is not None
+                                  else [(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, self.z0 + 1e-3])
+        self.beam_vel = np.array(L.velocity if L.velocity is not None else [0.0, 0.0, 0.0])
+        self.spot_radius = L.spot_diameter_m / 2
+        self.roi = self.cfg.region_radius_m or 2.0 * L.spot_diameter_m
+
+    def beam_at(self, t) -> dict:
+        L = self.laser
+        b = {"position": (self.beam_pos0 + self.beam_vel * t).tolist(), "direction": [0.0, 0.0, -1.0],
+             "power_W": L.power_W, "spot_diameter_m": L.spot_diameter_m, "profile": L.profile,
+             "velocity": self.beam_vel.tolist(), "m2": L.m2, "wavelength_m": L.wavelength_m}
+        if L.waist_z is not None:
+            b["waist_z"] = L.waist_z
+        return b
+
+    def welcome(self) -> dict:
+        """The session settings sent to every client (optics table or constant)."""
+        L = self.laser
+        w = {"scene": self.scene.name, "material": self.sim.materials[0].name if self.sim.materials else "",
+             "beam": {"profile": L.profile},
+             "tracer": {"n_rays": L.n_rays, "max_reflections": L.max_reflections, "seed": L.seed,
+                        "reflection": L.reflection, "sampling": L.sampling}}
+        if L.absorptivity is not None:
+            w["optics"] = {"kind": "constant", "absorptivity": L.absorptivity}
+            return w
+        name = L.optics or getattr(self.sim.materials[0], "optics_table", "") or self.sim.materials[0].name
+        w["optics"] = {"kind": "table", "name": Path(name).stem, "polarisation": L.polarisation}
+        if name.lower().endswith(".csv"):  # a user table travels with the welcome
+            path = Path(name)
+            if not path.is_absolute() and self.scene.path:
+                path = Path(self.scene.path).parent / path
+            w["optics_T"], w["optics_n"], w["optics_k"] = read_optics_csv(path)
+        return w
+
+    # ------------------------------------------------------------------ surface
+    def surface(self, t):
+        """Detect and reconstruct the surface near the beam at time t.
+
+        Returns (triangles (m,3,3) float64 m, tri_T (m,) K, n_surface_particles).
+        """
+        sim = self.sim
+        p = sim.particles
+        if sim.nbr_start is None:
+            sim.refresh_neighbours()
+        bx, by = self.beam_at(t)["position"][:2]
+        r2 = (p.x[:, 0] - bx) ** 2 + (p.x[:, 1] - by) ** 2
+        cand = (r2 < self.roi ** 2) & (p.kind != P.KIND_WALL)
+        is_surf, _ = detect_surface(p.x, sim.nbr_start, sim.nbr_idx, sim.support,
+                                    math.radians(self.cfg.cone_angle_deg), cand)
+        idx = np.flatnonzero(is_surf)
+        if self.cfg.reconstruction == "delaunay":
+            if idx.size < 3:
+                return np.zeros((0, 3, 3)), np.zeros(0), int(idx.size)
+            tri, tri_T = reconstruct_delaunay(p.x[idx], p.T[idx])
+        else:
+            sel = np.flatnonzero(cand | (r2 < (self.roi + 3 * sim.h) ** 2))
+            lo = np.array([bx - self.roi, by - self.roi, p.x[sel, 2].min() - 2 * sim.h])
+            hi = np.array([bx + self.roi, by + self.roi, p.x[sel, 2].max() + 2 * sim.h])
+            vol = p.m[sel] / p.rho[sel]
+            tri, tri_T = reconstruct_marching_cubes(p.x[sel], vol, p.T[sel], sim.h, sim.dx / 2, lo, hi)
+        return np.asarray(tri, dtype=np.float64), np.asarray(tri_T, dtype=np.float64), int(idx.size)
+
+    # ------------------------------------------------------------------ the loop
+    def run(self, server, on_progress=None) -> dict:
+        from protocol.stl import encode_stl
+
+        sim, scene, cfg = self.sim, self.scene, self.cfg
+        end = scene.end_time
+        interval = cfg.exchange_interval_s
+        n_ex = max(1, int(math.ceil(end / interval - 1e-9)))
+        oc = scene.output
+        if self.k == 0 and self.frame_index == 0:
+            self._frame()
+        while self.k < n_ex:
+            k = self.k
+            t_k = k * interval
+            t_next = min((k + 1) * interval, end)
+            q = np.zeros(sim.particles.n)
+            rec = {"step": k, "t": t_k}
+            if self.laser is not None:
+                tri, tri_T, n_surf = self.surface(t_k)
+                stl = encode_stl(tri)
+                (self.out / "surfaces" / f"surface_{k:04d}.stl").write_bytes(stl)
+                beam = self.beam_at(t_k)
+                res = server.exchange(k, t_k, stl, np.maximum(tri_T, 0.0), beam)
+                dt_ex = t_next - t_k
+                cent, areas = triangle_centroids_areas(tri)
+                p = sim.particles
+                can = (p.kind != P.KIND_WALL) & (p.heat_bc == P.HEAT_FREE)
+                dep = deposit(cent, areas, res.intensity.astype(np.float64), p.x, p.m, p.rho, can, q,
+                              threshold=cfg.intensity_threshold, min_reach=cfg.min_reach_dx * sim.dx)
+                b = self.book
+                b.laser_J += self.laser.power_W * dt_ex
+                b.absorbed_J += res.absorbed_W * dt_ex
+                b.escaped_J += res.escaped_W * dt_ex
+                b.lost_J += res.lost_W * dt_ex
+                b.source_lost_J += (dep.lost_W + dep.below_threshold_W) * dt_ex
+                km = measure_keyhole(tri, self.z0, np.array(beam["position"][:2]), self.spot_radius,
+                                     self.roi, sim.dx) if len(tri) else None
+                self.keyhole.append({"t": t_k,
+                                     "depth_m": float(km.depth_m) if km else 0.0,
+                                     "radius_m": float(km.radius_m) if km else 0.0,
+                                     "aspect_ratio": float(km.aspect_ratio) if km else 0.0})
+                rec.update({"triangles": int(len(tri)), "surface_particles": n_surf,
+                            "incident_W": res.incident_W, "absorbed_W": res.absorbed_W,
+                            "deposited_W": dep.deposited_W, "trace_s": res.trace_s,
+                            "exchange_wait_s": res.wait_s})
+            sim.set_heat_source(q)
+            steps0 = sim.stats.steps
+            self._advance(t_next)
+            rec["sph_steps"] = sim.stats.steps - steps0
+            self.exchanges.append(rec)
+            self.k += 1
+            if oc.interval > 0 and sim.t >= self.frame_index * oc.interval - 1e-12 * end:
+                self._frame()
+            if oc.checkpoint_interval > 0 and self.k % max(1, round(oc.checkpoint_interval / interval)) == 0:
+                self._checkpoint()
+            if on_progress is not None:
+                on_progress(t=sim.t, t_end=end, steps=sim.stats.steps, exchange=self.k,
+                            wall_s=self.wall_s(), particles=sim.particles.n)
+        if oc.interval <= 0 or self.pvd[-1][0] < sim.t:
+            self._frame()
+        self._checkpoint()
+        summary = self.summary()
+        _atomic_write_text(self.out / "summary.json", json.dumps(summary, indent=2))
+        self._final_particles()
+        try:
+            from sph_server.plots import plot_run
+
+            plot_run(self.out)
+        except Exception as exc:  # a plot must never lose a finished run
+            summary["stability"]["warnings"].append(f"plotting failed: {exc}")
+            _atomic_write_text(self.out / "summary.json", json.dumps(summary, indent=2))
+        return summary
+
+    def _advance(self, t_next):
+        sim = self.sim
+        while sim.t < t_next:
+            dt = sim.step(t_limit=t_next)
+            p = sim.particles
+            if sim.heat_source_on:
+                free = p.heat_bc == P.HEAT_FREE
+                self.book.deposited_J += dt * float(np.dot(p.m[free], p.q_source[free]))
+            if self.phase is not None:
+                self.phase(sim)
+            if self.recoil is not None:
+                self.recoil.after_step(sim)
+
+    def wall_s(self) -> float:
+        return self.wall_before + time.perf_counter() - self.wall0
+
+    # ------------------------------------------------------------------ output
+    def _extra_fields(self):
+        if self.recoil is None:
+            return None
+        return {"p_recoil": self.recoil.p_recoil, "T_surface": self.recoil.T_surface}
+
+    def _frame(self):
+        if not self.scene.output.vtk:
+            self.frame_index += 1
+            return
+        name = f"particles_{self.frame_index:06d}.vtu"
+        write_vtu(self.out / "frames" / name, self.sim.particles, self._extra_fields())
+        self.pvd.append((self.sim.t, f"frames/{name}"))
+        write_pvd(self.out / "particles.pvd", self.pvd)
+        self.frame_index += 1
+
+    def _checkpoint(self):
+        ph = self.phase
+        write_checkpoint(self.out / CHECKPOINT_NAME, self.sim, {
+            "scene_name": self.scene.name,
+            "runner": {"k": self.k, "frame_index": self.frame_index, "book": self.book.as_dict(),
+                       "keyhole": self.keyhole, "exchanges": self.exchanges, "pvd": self.pvd,
+                       "particles_initial": self.n_initial, "wall_s": self.wall_s(),
+                       "evaporated": [ph.evaporated_mass, ph.evaporated_energy, ph.evaporated_count]
+                       if ph else [0.0, 0.0, 0]}})
+
+    def _final_particles(self):
+        p = self.sim.particles
+        extra = {}
+        if self.laser is not None:
+            extra["beam_y"] = float(self.beam_at(self.sim.t)["position"][1])
+        np.savez_compressed(self.out / "final_particles.npz", x=p.x, T=p.T, phase=p.phase,
+                            n_transitions=p.n_transitions, kind=p.kind, t=self.sim.t,
+                            dx=self.sim.dx, **extra)
+
+    def summary(self) -> dict:
+        sim, b = self.sim, self.book
+        ph = self.phase
+        evap_J = ph.evaporated_energy if ph else 0.0
+        gain = _total_enthalpy(sim) - b.enthalpy_initial_J
+        residual = (gain + evap_J - b.deposited_J) / b.deposited_J if b.deposited_J > 0 else None
+        st = sim.stats.as_dict()
+        warnings = list(st["warnings"])
+        if self.recoil is not None and getattr(self.recoil, "unconverged", 0):
+            warnings.append(f"recoil: eq. 5 had no root for {self.recoil.unconverged} particle-steps")
+        return {
+            "scene": self.scene.name,
+            "sim_time_s": sim.t,
+            "wall_time_s": self.wall_s(),
+            "steps": st["steps"],
+            "exchanges": len(self.exchanges),
+            "particles_initial": self.n_initial,
+            "particles_final": sim.particles.n,
+            "particles_evaporated": ph.evaporated_count if ph else 0,
+            "evaporated_mass_kg": ph.evaporated_mass if ph else 0.0,
+            "keyhole": self.keyhole,
+            "energy": {**{k: v for k, v in b.as_dict().items() if k != "enthalpy_initial_J"},
+                       "enthalpy_gain_J": gain, "evaporated_J": evap_J, "residual_rel": residual},
+            "stability": {"smallest_dt": st["smallest_dt"], "rejected_steps": st["rejected_steps"],
+                          "governing": st["governing"], "warnings": warnings},
+            "exchange_log": self.exchanges,
+            "resolution": {"dx_m": sim.dx, "h_m": sim.h},
+        }
