@@ -93,12 +93,14 @@ class ExchangeServer:
         self.session_id: str | None = None
         self.clients_seen = 0
         self.errors_sent = 0
+        self._greeted: set[bytes] = set()  # peers that ever opened a session
 
     # ------------------------------------------------------------------ session handling
-    def _welcome(self, peer: bytes, hello: Hello) -> None:
+    def _welcome(self, peer: bytes, hello: Hello) -> bool:
+        """Open a session for ``peer``; False (and ``error bad_role``) for another role."""
         if hello.role != "raytracer":
             self._error(peer, "bad_role", f"this server serves role 'raytracer', not {hello.role!r}")
-            return
+            return False
         if self.client is not None and self.client != peer:
             log.info("client %r replaced by %r", self.client, peer)
             self.endpoint.forget(self.client)
@@ -121,7 +123,9 @@ class ExchangeServer:
             ),
             peer,
         )
+        self._greeted.add(peer)
         log.info("session %s opened for client %r (%s)", self.session_id, peer, hello.name)
+        return True
 
     def _error(self, peer: bytes, code: str, message: str) -> None:
         self.errors_sent += 1
@@ -180,12 +184,16 @@ class ExchangeServer:
                 continue
             last_life = time.monotonic()
             if isinstance(msg, Hello):
-                self._welcome(peer, msg)
-                if self.client == peer:
+                if self._welcome(peer, msg):
                     send_pending()
                 continue
             if peer != self.client:
-                self._error(peer, "stale_session", "this client's session has been replaced; say hello again")
+                if isinstance(msg, Error):  # never answer an error with one (SPEC)
+                    log.info("error from a replaced client %r ignored: [%s] %s", peer, msg.code, msg.message)
+                elif peer in self._greeted:
+                    self._error(peer, "stale_session", "this client's session has been replaced; say hello again")
+                else:
+                    self._error(peer, "stale_session", "this client has no session: say hello first")
                 continue
             if isinstance(msg, Intensity):
                 if msg.session_id != self.session_id:
