@@ -361,6 +361,8 @@ def decode(frames: list, max_triangles: int = MAX_TRIANGLES) -> Message:
         if not (isinstance(entry, list) and len(entry) == 3):
             raise ProtocolError("each 'arrays' entry must be [name, dtype, shape]")
         name, dtype, shape = entry
+        if not (isinstance(name, str) and isinstance(dtype, str)):
+            raise ProtocolError(f"'arrays' entry {entry!r:.80}: name and dtype must be strings")
         spec = cls.ARRAYS.get(name)
         if spec is None:
             continue  # unknown extra array: tolerated, like unknown header fields
@@ -376,7 +378,7 @@ def decode(frames: list, max_triangles: int = MAX_TRIANGLES) -> Message:
         ):
             raise ProtocolError(f"array {name!r} has an invalid shape {shape!r}")
         dt = np.dtype(dtype)
-        expected = dt.itemsize * int(np.prod(shape, dtype=np.int64))
+        expected = dt.itemsize * math.prod(shape)  # Python ints: no int64 wrap-around
         if _frame_len(frame) != expected:
             raise ProtocolError(
                 f"array {name!r} declares shape {shape} ({expected} bytes) but its frame has "

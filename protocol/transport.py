@@ -23,6 +23,7 @@ import logging
 import queue
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import zmq
@@ -37,6 +38,7 @@ DEFAULT_ENDPOINT = "tcp://127.0.0.1:5555"
 DEFAULT_HEARTBEAT_S = 1.0
 DEFAULT_PEER_TIMEOUT_S = 30.0
 _POLL_MS = 5
+MAX_REJECTED_KEPT = 1000
 
 
 @dataclass
@@ -104,7 +106,10 @@ class Endpoint:
         self._last_heard: dict[bytes, float] = {}
         self._heartbeat_to: set[bytes] = set() if role == "server" else {b""}
         self._busy = False
-        self.rejected: list[Rejected] = []
+        #: the latest refused messages (bounded: a peer that sends garbage for days must not
+        #: grow the server); ``n_rejected`` counts them all
+        self.rejected: deque[Rejected] = deque(maxlen=MAX_REJECTED_KEPT)
+        self.n_rejected = 0
         self._stop = threading.Event()
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name=f"keyhole-{role}-io", daemon=True)
@@ -220,10 +225,14 @@ class Endpoint:
         try:
             msg = decode(frames, max_triangles=self.max_triangles)
         except ProtocolError as exc:
-            self.rejected.append(Rejected(peer, exc.code, str(exc)))
-            log.warning("rejected message from %r: %s", peer, exc)
+            reason = str(exc)
+            self.rejected.append(Rejected(peer, exc.code, reason))
+            self.n_rejected += 1
+            # log the text, not the exception: a handler that keeps records (pytest, a memory
+            # handler) would otherwise pin its traceback and with it the refused frames
+            log.warning("rejected message from %r: %s", peer, reason)
             if not _looks_like(frames, ("error", "heartbeat")):  # never answer an error with one
-                self._send_frames(peer, encode(Error(code=exc.code, message=str(exc))))
+                self._send_frames(peer, encode(Error(code=exc.code, message=reason)))
             return
         if isinstance(msg, Heartbeat):
             return
