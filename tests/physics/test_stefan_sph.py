@@ -185,7 +185,7 @@ def test_stefan_front_against_neumann_at_two_resolutions():
 @pytest.mark.slow
 @pytest.mark.validation
 def test_stefan_front_converges_at_5um():
-    """dx = 5 µm continues the trend (about 3 %, 90 s on 2 shared cores)."""
+    """dx = 5 µm continues the trend (3.2 % measured; 7 s alone, up to 90 s on busy shared cores)."""
     fine, finer = stefan_front(1e-5), stefan_front(5e-6)
     for r in (fine, finer):
         _report(r)

@@ -1,0 +1,567 @@
+"""Error against run time (work–precision) for keyhole's solver, ray tracer and coupling.
+
+    python benchmarks/work_precision.py                    # every part, writes the docs
+    python benchmarks/work_precision.py --quick            # a fast subset of every part
+    python benchmarks/work_precision.py --part heat --res 80      # one row of one table
+
+Parts (``--part``, repeatable; default all):
+
+- ``heat``: 2D Gaussian pulse, heat conduction only, relative L2 error after the width has
+  grown by √2 (``tests/sph/test_heat_conduction.py::_gaussian_error``, h/dx = 2) against
+  particles across the box (``--res`` = 20 … 160) and wall time.
+- ``stefan``: one-phase Neumann melting front through the coupled runner
+  (``tests/physics/test_stefan_sph.py::stefan_front``, ``scenes/stefan_1d.toml``), mean
+  relative front error for t ≥ 0.5 ms against dx (``--res`` in µm) and wall time.
+- ``rays``: absorbed power of a Gaussian beam on a plate, RMS error over seeds against rays,
+  random vs Sobol (``benchmarks/raytrace.py::work_precision``).
+- ``recoil``: recoil pressure against Δt, paper eq. 4 vs the increment form
+  (``benchmarks/recoil_dt.py::case_intensity``, iron, dx = 10 µm).
+- ``coupling``: the exchange interval (``--res`` in ms: 0.4, 0.2, 0.1, 0.05) against a
+  0.025 ms reference on ``benchmarks/scenes/coupling_interval.toml``, the ray tracer called
+  in-process (no sockets): absorbed energy, enthalpy gain, melted particles, keyhole depth at
+  the end.
+
+Results are merged into ``docs/figures/work_precision.json`` (one entry per part, so a part
+can be rerun alone); ``docs/work_precision.md`` and ``docs/figures/wp_*.png`` are rewritten
+from it every time. Every table row names the command that reproduces it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import tempfile
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+for _p in (ROOT, ROOT / "benchmarks"):
+    if str(_p) not in sys.path:
+        sys.path.insert(0, str(_p))
+
+DOCS = ROOT / "docs"
+FIG = DOCS / "figures"
+STORE = FIG / "work_precision.json"
+COUPLING_SCENE = ROOT / "benchmarks" / "scenes" / "coupling_interval.toml"
+CMD = "python benchmarks/work_precision.py"
+
+HEAT_RES = (20, 40, 80, 160)
+HEAT_RES_QUICK = (20, 40, 80)
+STEFAN_RES = (20.0, 10.0, 5.0)           # µm
+STEFAN_RES_QUICK = (20.0, 10.0)
+COUPLING_RES = (0.4, 0.2, 0.1, 0.05)     # ms
+COUPLING_RES_QUICK = (0.4, 0.1)
+COUPLING_REF = 0.025                      # ms
+
+
+def _machine():
+    return {"cpus": len(os.sched_getaffinity(0)), "load_avg_1min": round(os.getloadavg()[0], 2),
+            "python": platform.python_version(), "processor": platform.machine()}
+
+
+def _order(res, err):
+    """Least-squares slope of log err against log res (sign: err ∝ res^slope)."""
+    res, err = np.asarray(res, float), np.asarray(err, float)
+    ok = err > 0
+    if ok.sum() < 2:
+        return math.nan
+    return float(np.polyfit(np.log(res[ok]), np.log(err[ok]), 1)[0])
+
+
+# ------------------------------------------------------------------------------------ parts
+def part_heat(res):
+    from tests.sph.test_heat_conduction import _gaussian_error
+
+    _gaussian_error(2, 10)  # compile / load the numba cache outside the timings
+    rows = []
+    for n in res:
+        t0 = time.perf_counter()
+        err, sim = _gaussian_error(2, int(n))
+        wall = time.perf_counter() - t0
+        rows.append({"n_across": int(n), "dx_m": 1e-3 / n, "particles": int(sim.particles.n),
+                     "steps": int(sim.stats.steps), "rel_l2_error": float(err), "wall_s": wall,
+                     "command": f"{CMD} --part heat --res {n}"})
+        print(f"heat: {n} across, {sim.particles.n} particles, {sim.stats.steps} steps, "
+              f"error {err:.3e}, {wall:.2f} s", flush=True)
+    return rows
+
+
+def part_stefan(res_um):
+    from tests.physics.test_stefan_sph import stefan_front
+
+    stefan_front(4e-5, end_time=2e-4)  # compile / cache load
+    rows = []
+    for d in res_um:
+        r = stefan_front(d * 1e-6)
+        rows.append({"dx_um": float(d), "particles": r.particles, "steps": r.steps,
+                     "mean_front_error": r.mean_error(), "X_end_m": float(r.X[-1]),
+                     "X_exact_end_m": float(r.X_exact[-1]), "T_liquid_error": r.T_liquid_error,
+                     "wall_s": r.wall_s, "lambda": r.lam,
+                     "t_s": r.t.tolist(), "X_m": r.X.tolist(), "X_exact_m": r.X_exact.tolist(),
+                     "command": f"{CMD} --part stefan --res {d:g}"})
+        print(f"stefan: dx {d:g} um, {r.particles} particles, {r.steps} steps, front error "
+              f"{r.mean_error():.2%}, {r.wall_s:.1f} s", flush=True)
+    return rows
+
+
+def part_rays(seeds):
+    from raytrace import work_precision
+
+    rows = work_precision(seeds=seeds)
+    for r in rows:
+        r["seeds"] = seeds
+        r["command"] = f"{CMD} --part rays" + (" --quick" if seeds != 12 else "")
+    return rows
+
+
+def part_recoil():
+    from recoil_dt import case_intensity
+
+    from sph_server.materials import load_material
+
+    rows = []
+    for I, dt, N, p1, qratio, pmean, pinc, Tinc, unconv in case_intensity(load_material("iron"), 1e-5):
+        rows.append({"I_W_m2": I, "dt_s": float(dt), "steps_in_range": int(N),
+                     "p_first_eq4_Pa": _f(p1), "Q_ratio_eq4": _f(qratio), "p_mean_eq4_Pa": _f(pmean),
+                     "p_increment_Pa": _f(pinc), "T_increment_K": _f(Tinc),
+                     "share_unconverged": float(unconv), "command": f"{CMD} --part recoil"})
+    return rows
+
+
+def _f(x):
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+class DirectExchange:
+    """The ray tracer called in-process in place of ``sph_server.coupling.ExchangeServer``.
+
+    Same path as a real client (``raytracer_client.client_loop.trace_surface`` on a
+    ``protocol.messages.Surface`` built from the server's STL bytes, with the session's
+    welcome settings), without sockets: for benchmarks only.
+    """
+
+    def __init__(self, run):
+        from raytracer_client.client_loop import TracerSettings
+        from raytracer_client.optics import ConstantAbsorptivity, OpticsTable
+
+        w = run.welcome()
+        self.settings = TracerSettings.from_welcome(w["tracer"], w["beam"])
+        opt = w["optics"]
+        if opt["kind"] == "constant":
+            self.optics = ConstantAbsorptivity(opt["absorptivity"])
+        else:
+            self.optics = OpticsTable.builtin(opt["name"])
+        self.trace_s = 0.0
+
+    def exchange(self, step, t, stl, temperature, beam):
+        from protocol.messages import Surface
+        from raytracer_client.client_loop import trace_surface
+        from sph_server.coupling import ExchangeResult
+
+        msg = Surface(session_id="benchmark", step=step, t=t, beam=beam, stl=stl,
+                      temperature=np.asarray(temperature, dtype=np.float32))
+        r = trace_surface(msg, self.settings, self.optics)
+        self.trace_s += r.trace_s
+        return ExchangeResult(step, np.asarray(r.intensity), r.incident_W, r.absorbed_W,
+                              r.escaped_W, r.lost_W, r.n_rays, r.trace_s, 0.0, 1)
+
+
+def coupled_run(interval_ms, seed=None, fluid=None, scene_path=COUPLING_SCENE):
+    """Run the coupling scene with exchange interval ``interval_ms``; end-state measures."""
+    from sph_server.keyhole_measures import measure_keyhole
+    from sph_server.runner import CoupledRun
+    from sph_server.scene import scene_from_dict
+
+    doc = tomllib.loads(Path(scene_path).read_text())
+    doc["coupling"]["exchange_interval_s"] = interval_ms * 1e-3
+    if seed is not None:
+        doc["laser"]["seed"] = int(seed)
+    if fluid is not None:
+        doc["physics"]["fluid"] = bool(fluid)
+    scene = scene_from_dict(doc, str(scene_path))
+    with tempfile.TemporaryDirectory() as out:
+        run = CoupledRun(scene, out)
+        ex = DirectExchange(run)
+        t0 = time.perf_counter()
+        s = run.run(ex, None)
+        wall = time.perf_counter() - t0
+        t_end = run.sim.t
+        tri, _, _ = run.surface(t_end)
+        beam = run.beam_at(t_end)
+        km = measure_keyhole(tri, run.z0, np.array(beam["position"][:2]), run.spot_radius,
+                             run.roi, run.sim.dx)
+        p = run.sim.particles
+        melted = int(np.sum(p.n_transitions > 0)) + int(s["particles_evaporated"])
+    e = s["energy"]
+    return {"interval_ms": interval_ms, "exchanges": s["exchanges"], "steps": s["steps"],
+            "absorbed_J": e["absorbed_J"], "enthalpy_gain_J": e["enthalpy_gain_J"],
+            "evaporated_J": e["evaporated_J"], "deposited_J": e["deposited_J"],
+            "residual_rel": e["residual_rel"], "melted_particles": melted,
+            "evaporated_particles": int(s["particles_evaporated"]),
+            "depth_end_m": float(km.depth_m), "wall_s": wall, "trace_s": ex.trace_s,
+            "seed": seed if seed is not None else doc["laser"].get("seed", 0)}
+
+
+def part_coupling(res_ms, seed=None, noise=True, fluid=None):
+    """The reference (0.025 ms, scene seed) and each interval of ``res_ms`` (ray seed ``seed``,
+    default the scene's); with ``noise``, the reference again with ray seed 1."""
+    coupled_run(0.4, fluid=fluid)  # compile / cache load
+    flag = " --fluid" if fluid else ""
+    ref = coupled_run(COUPLING_REF, fluid=fluid)
+    ref["command"] = f"{CMD} --part coupling --res {COUPLING_REF:g}{flag}"
+    rows = [ref]
+    runs = [(ms, seed) for ms in res_ms if not (ms == COUPLING_REF and seed is None)]
+    if noise:
+        runs.append((COUPLING_REF, 1))   # same interval, other ray seed: Monte-Carlo noise floor
+    for ms, sd in runs:
+        r = coupled_run(ms, seed=sd, fluid=fluid)
+        r["command"] = (f"{CMD} --part coupling --res {ms:g}{flag}"
+                        + (f" --coupling-seed {sd}" if sd is not None else ""))
+        rows.append(r)
+    for r in rows:
+        for key in ("absorbed_J", "enthalpy_gain_J", "melted_particles", "depth_end_m"):
+            r[f"{key}_rel_diff"] = ((r[key] - ref[key]) / ref[key]) if ref[key] else None
+        print(f"coupling: {r['interval_ms']:g} ms seed {r['seed']}: absorbed {r['absorbed_J']:.4f} J, "
+              f"gain {r['enthalpy_gain_J']:.4f} J, melted {r['melted_particles']}, depth "
+              f"{r['depth_end_m'] * 1e6:.0f} um, {r['wall_s']:.1f} s", flush=True)
+    return rows
+
+
+# ------------------------------------------------------------------------------------ output
+def _plot_pair(name, title, series, xlabel, ylabel):
+    """series: list of (label, res, err, wall). Left: err vs res; right: err vs wall time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.6))
+    for label, res, err, wall in series:
+        ax[0].loglog(res, err, "o-", label=label)
+        ax[1].loglog(wall, err, "o-", label=label)
+    ax[0].set_xlabel(xlabel)
+    ax[1].set_xlabel("wall time [s]")
+    from matplotlib.ticker import NullFormatter
+
+    for a in ax:
+        a.set_ylabel(ylabel)
+        a.grid(True, which="both", alpha=0.3)
+        a.legend(fontsize=8)
+        a.xaxis.set_minor_formatter(NullFormatter())
+        a.yaxis.set_minor_formatter(NullFormatter())
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(FIG / name, dpi=110)
+    plt.close(fig)
+
+
+def plots(store):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if "heat" in store:
+        r = store["heat"]["rows"]
+        _plot_pair("wp_heat.png", "2D Gaussian pulse, heat conduction (h/dx = 2)",
+                   [("SPH", [x["n_across"] for x in r], [x["rel_l2_error"] for x in r],
+                     [x["wall_s"] for x in r])], "particles across the box", "relative L2 error")
+    if "stefan" in store:
+        r = store["stefan"]["rows"]
+        _plot_pair("wp_stefan.png", "Stefan melting front vs Neumann (iron, T_w - T_m = 500 K)",
+                   [("SPH + phase change", [1e3 / x["dx_um"] for x in r],
+                     [x["mean_front_error"] for x in r], [x["wall_s"] for x in r])],
+                   "1 / dx [1/mm]", "mean relative front error")
+        fig, ax = plt.subplots(figsize=(5, 3.6))
+        for x in r:
+            ax.plot(np.array(x["t_s"]) * 1e3, np.array(x["X_m"]) * 1e6, "o", ms=3,
+                    label=f"SPH dx = {x['dx_um']:g} µm")
+        ax.plot(np.array(r[0]["t_s"]) * 1e3, np.array(r[0]["X_exact_m"]) * 1e6, "k-", label="Neumann")
+        ax.set_xlabel("t [ms]")
+        ax.set_ylabel("front X [µm]")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(FIG / "wp_stefan_front.png", dpi=110)
+        plt.close(fig)
+    if "rays" in store:
+        r = store["rays"]["rows"]
+        series = []
+        for s in ("random", "sobol"):
+            sel = [x for x in r if x["sampling"] == s]
+            series.append((s, [x["n_rays"] for x in sel], [x["rms_error"] for x in sel],
+                           [x["median_time_s"] for x in sel]))
+        _plot_pair("wp_rays.png", "Ray tracer: absorbed fraction on a plate, RMS error over seeds",
+                   series, "rays", "RMS error of absorbed fraction")
+    if "recoil" in store:
+        r = store["recoil"]["rows"]
+        fig, ax = plt.subplots(figsize=(5.5, 3.8))
+        for I in sorted({x["I_W_m2"] for x in r}):
+            sel = [x for x in r if x["I_W_m2"] == I and x["p_mean_eq4_Pa"] is not None]
+            dts = [x["dt_s"] for x in sel]
+            ax.loglog(dts, [x["p_mean_eq4_Pa"] for x in sel], "o-", label=f"eq. 4, I = {I:.0e} W/m²")
+            ax.loglog(dts, [x["p_increment_Pa"] for x in sel], "k--", lw=1)
+        ax.plot([], [], "k--", label="increment form (all I)")
+        ax.set_xlabel("Δt [s]")
+        ax.set_ylabel("life-mean recoil pressure p_s [Pa]")
+        ax.set_title("Recoil pressure vs time step (iron, dx = 10 µm)", fontsize=10)
+        ax.legend(fontsize=7)
+        ax.grid(True, which="both", alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(FIG / "wp_recoil.png", dpi=110)
+        plt.close(fig)
+    for ckey in ("coupling", "coupling_fluid"):
+        if ckey not in store:
+            continue
+        r = [x for x in store[ckey]["rows"] if x["interval_ms"] != COUPLING_REF]
+        fig, ax = plt.subplots(1, 2, figsize=(9, 3.6))
+        noise = [x for x in store[ckey]["rows"] if x["interval_ms"] == COUPLING_REF and x["seed"]]
+        for i, (key, label) in enumerate((("absorbed_J", "absorbed energy"),
+                                          ("enthalpy_gain_J", "enthalpy gain"),
+                                          ("melted_particles", "melted particles"),
+                                          ("depth_end_m", "keyhole depth"))):
+            d = [abs(x[f"{key}_rel_diff"]) if x[f"{key}_rel_diff"] is not None else np.nan for x in r]
+            ax[0].plot([x["interval_ms"] for x in r], d, "o-", color=f"C{i}", label=label)
+            ax[1].plot([x["wall_s"] for x in r], d, "o-", color=f"C{i}", label=label)
+            for n in noise:
+                if n[f"{key}_rel_diff"]:
+                    for a in ax:
+                        a.axhline(abs(n[f"{key}_rel_diff"]), color=f"C{i}", ls=":", lw=1)
+        for a in ax:
+            a.set_xscale("log")
+        ax[0].set_xlabel("exchange interval [ms]")
+        ax[1].set_xlabel("wall time [s]")
+        for a in ax:
+            a.set_ylabel(f"|relative difference| to {COUPLING_REF} ms")
+            a.grid(True, which="both", alpha=0.3)
+            a.legend(fontsize=7)
+        fig.suptitle("Coupling interval (dotted: the reference with another ray seed = noise floor)", fontsize=10)
+        fig.tight_layout()
+        fig.savefig(FIG / f"wp_{ckey}.png", dpi=110)
+        plt.close(fig)
+
+
+def _pct(x):
+    return "–" if x is None else f"{x:+.1%}"
+
+
+def markdown(store) -> str:
+    L = ["# Error against run time (work–precision)",
+         "",
+         "Written by `python benchmarks/work_precision.py` (all parts; `--quick` for a subset, "
+         "`--part NAME [--res R ...]` for single rows). Each table gives, per row, the command "
+         "that reproduces it; wall times are from the 2-core development machine, shared with "
+         "other jobs (the 1-minute load average at the start of each part is given), so they "
+         "vary by up to 2-3× between runs. Data: `docs/figures/work_precision.json`.",
+         ""]
+    if "heat" in store:
+        s = store["heat"]
+        r = s["rows"]
+        L += ["## Heat conduction: 2D Gaussian pulse",
+              "",
+              "Constant-property iron (k = 50 W/(m K)), 1 × 1 mm box, pulse of radius r0 = 0.1 mm "
+              "and amplitude 100 K, run until its width has grown by √2 (t0 = r0²/(4α) = 0.33 ms); "
+              "exact solution T − 300 = 100 (t0/(t0+t)) exp(−r²/(4α(t0+t))) (Carslaw & Jaeger "
+              "§10.2). Relative L2 error over all particles; h/dx = 2, Wendland C2, dt ≤ 0.1 h²/α. "
+              f"Load {s['machine']['load_avg_1min']}.",
+              "",
+              "![heat](figures/wp_heat.png)",
+              "",
+              "| particles across | dx [µm] | particles | steps | rel. L2 error | wall [s] | command |",
+              "|---|---|---|---|---|---|---|"]
+        for x in r:
+            L.append(f"| {x['n_across']} | {x['dx_m'] * 1e6:.2f} | {x['particles']} | {x['steps']} | "
+                     f"{x['rel_l2_error']:.3e} | {x['wall_s']:.2f} | `{x['command']}` |")
+        L += ["", f"Observed order (error ∝ (1/dx)^-p): p = {-_order([x['n_across'] for x in r], [x['rel_l2_error'] for x in r]):.2f}; "
+              f"error ∝ wall^{_order([x['wall_s'] for x in r], [x['rel_l2_error'] for x in r]):.2f}.", ""]
+    if "stefan" in store:
+        s = store["stefan"]
+        r = s["rows"]
+        L += ["## Stefan melting front",
+              "",
+              "`scenes/stefan_1d.toml`: iron with constant properties "
+              "(`scenes/materials/iron_stefan.toml`, α = 7.65e-6 m²/s), solid at T_m = 1811 K, wall "
+              "held at T_m + 500 K (St = 1.68, λ = 0.7534), 2D strip 300 × 400 µm, fluid off, heat "
+              "conduction + phase change through `CoupledRun` (PhaseChangeStep after every step). "
+              "Front = where h crosses h_sol + H_f/2 on the middle rows, interpolated; error = mean "
+              "of |X − 2λ√(αt)| / (2λ√(αt)) over the samples every 0.1 ms with t ≥ 0.5 ms, to "
+              f"2.5 ms (X = 208 µm). Test: `tests/physics/test_stefan_sph.py`. Load {s['machine']['load_avg_1min']}.",
+              "",
+              "![stefan](figures/wp_stefan.png) ![front](figures/wp_stefan_front.png)",
+              "",
+              "| dx [µm] | particles | steps | mean front error | X(2.5 ms) [µm] (exact) | max liquid T error / ΔT | wall [s] | command |",
+              "|---|---|---|---|---|---|---|---|"]
+        for x in r:
+            L.append(f"| {x['dx_um']:g} | {x['particles']} | {x['steps']} | {x['mean_front_error']:.2%} | "
+                     f"{x['X_end_m'] * 1e6:.1f} ({x['X_exact_end_m'] * 1e6:.1f}) | {x['T_liquid_error']:.2%} | "
+                     f"{x['wall_s']:.1f} | `{x['command']}` |")
+        L += ["", f"Observed order p = {-_order([1 / x['dx_um'] for x in r], [x['mean_front_error'] for x in r]):.2f}. "
+              "The SPH front lags the exact one by about 0.8 dx: the fixed-temperature wall is its "
+              "particles' temperature (no ghost extrapolation), which puts the effective Dirichlet "
+              "surface inside the wall, a first-order error (the same as in the slab test of "
+              "`tests/sph/test_heat_conduction.py`). A wall with a mirrored-temperature ghost layer "
+              "would remove it.", ""]
+    if "rays" in store:
+        s = store["rays"]
+        r = s["rows"]
+        L += ["## Ray tracer: absorptance against rays, random vs Sobol",
+              "",
+              "Gaussian beam (w = 100 µm) on a square plate of half-width 0.8 w, A = 0.5; exact "
+              "absorbed fraction A·erf(0.8√2)². RMS error over "
+              f"{r[0]['seeds']} seeds, median trace time (`benchmarks/raytrace.py::work_precision`). "
+              f"Load {s['machine']['load_avg_1min']}.",
+              "",
+              "![rays](figures/wp_rays.png)",
+              "",
+              "| sampling | rays | RMS error | median time [ms] | command |",
+              "|---|---|---|---|---|"]
+        for x in r:
+            L.append(f"| {x['sampling']} | {x['n_rays']} | {x['rms_error']:.2e} | "
+                     f"{x['median_time_s'] * 1e3:.2f} | `{x['command']}` |")
+        for smp in ("random", "sobol"):
+            sel = [x for x in r if x["sampling"] == smp]
+            L.append(f"\n{smp}: error ∝ N^{_order([x['n_rays'] for x in sel], [x['rms_error'] for x in sel]):.2f}.")
+        L.append("")
+    if "recoil" in store:
+        r = store["recoil"]["rows"]
+        L += ["## Recoil pressure against Δt",
+              "",
+              "One evaporating surface particle of iron (dx = 10 µm) under a constant absorbed "
+              "intensity I, from entry into the evaporation range to deletion "
+              "(`benchmarks/recoil_dt.py`, case B; the full study is `docs/recoil_dt_study.md`). "
+              "Paper eq. 4 (Q_s = e m/Δt from the stock of excess enthalpy) gives a life-mean "
+              "p_s ∝ 1/Δt that does not depend on I; the increment form (the default, "
+              "`recoil_mode = \"increment\"`) gives the §3 reference value for every Δt.",
+              "",
+              "![recoil](figures/wp_recoil.png)",
+              "",
+              "| I [W/m²] | Δt [s] | steps in range | mean p_s eq. 4 [Pa] | share unconverged (eq. 4) | p_s increment [Pa] | command |",
+              "|---|---|---|---|---|---|---|"]
+        for x in r:
+            pm = "–" if x["p_mean_eq4_Pa"] is None else f"{x['p_mean_eq4_Pa']:.3g}"
+            pi = "–" if x["p_increment_Pa"] is None else f"{x['p_increment_Pa']:.3g}"
+            L.append(f"| {x['I_W_m2']:.0e} | {x['dt_s']:.0e} | {x['steps_in_range']} | {pm} | "
+                     f"{x['share_unconverged']:.2f} | {pi} | `{x['command']}` |")
+        L += ["", "Not yet measured: the keyhole depth against Δt in a coupled run with recoil on "
+              "(the coupling scene below runs with recoil off).", ""]
+    for ckey in ("coupling", "coupling_fluid"):
+        if ckey not in store:
+            continue
+        s = store[ckey]
+        r = s["rows"]
+        fluid = s.get("fluid")
+        L += ["## Coupling interval" + (" (fluid on)" if fluid else " (fluid off)"),
+              "",
+              "`benchmarks/scenes/coupling_interval.toml`: iron plate 12 × 12 × 6 particles at "
+              "dx = 40 µm on two wall layers, 3 kW Gaussian beam of 0.3 mm, 0.4 ms, phase change "
+              "(with evaporation and deletion) on, recoil off, "
+              + ("fluid **on**" if fluid else "fluid **off** (particles stay put; the crater "
+                 "grows only by evaporated particles being deleted)")
+              + "; 50 000 Sobol rays per exchange, iron optics table. The ray tracer is called "
+              "in-process (`DirectExchange` in this file: the client's `trace_surface` on the "
+              "server's STL bytes, no sockets). Reference: 0.025 ms. Quantities at 0.4 ms: "
+              "absorbed energy (tracer), enthalpy gain of the particles, particles melted at least "
+              "once (including evaporated ones), keyhole depth of the surface reconstructed at the "
+              "end. The last row repeats the reference with another ray seed: differences below "
+              f"it are Monte-Carlo noise. Load {s['machine']['load_avg_1min']}.",
+              "",
+              f"![coupling](figures/wp_{ckey}.png)",
+              "",
+              "| interval [ms] | seed | exchanges | SPH steps | absorbed [J] | Δ | enthalpy gain [J] | Δ | melted | Δ | evaporated | depth [µm] | Δ | deposited/absorbed | wall [s] (trace) | command |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for x in r:
+            L.append(f"| {x['interval_ms']:g} | {x['seed']} | {x['exchanges']} | {x['steps']} | "
+                     f"{x['absorbed_J']:.4f} | {_pct(x['absorbed_J_rel_diff'])} | "
+                     f"{x['enthalpy_gain_J']:.4f} | {_pct(x['enthalpy_gain_J_rel_diff'])} | "
+                     f"{x['melted_particles']} | {_pct(x['melted_particles_rel_diff'])} | "
+                     f"{x['evaporated_particles']} | {x['depth_end_m'] * 1e6:.0f} | "
+                     f"{_pct(x['depth_end_m_rel_diff'])} | {x['deposited_J'] / x['absorbed_J']:.3f} | "
+                     f"{x['wall_s']:.1f} ({x['trace_s']:.1f}) | "
+                     f"`{x['command']}` |")
+        by = {x["interval_ms"]: x for x in r if x["seed"] == 0}
+        ratios = ", ".join(f"{ms:g} ms: {x['deposited_J'] / x['absorbed_J']:.3f}" for ms, x in by.items())
+        noise_rows = [x for x in r if x["seed"] not in (0, None)]
+        nz = noise_rows[0] if noise_rows else None
+        g01 = by.get(0.1, {}).get("enthalpy_gain_J_rel_diff")
+        L += ["", "Reading it (numbers from the table above):", "",
+              "- Heat sources are held for an interval on the particles chosen at its start "
+              "(eqs. 8–10). A particle that evaporates (or, fluid on, is ejected) during the interval is deleted with its "
+              "source, so that power reaches no one until the next exchange, and the surface "
+              "uncovered beneath it is not heated: deposited/absorbed = " + ratios + ". The "
+              "runner's `residual_rel` compares with `deposited_J`, so it does not show this loss.",
+              "- The enthalpy gain and the melted count converge as the interval shrinks "
+              "(about first order with fluid off); at the paper's 0.1 ms the enthalpy gain is "
+              + (f"{g01:+.0%}" if g01 is not None else "–") + " off the 0.025 ms reference."
+              + (f" The Monte-Carlo noise floor (reference with ray seed {nz['seed']}) is "
+                 f"{_pct(nz['absorbed_J_rel_diff'])} in absorbed energy and "
+                 f"{_pct(nz['enthalpy_gain_J_rel_diff'])} in enthalpy gain." if nz else ""),
+              ("- With fluid on the absorbed energy itself depends on the interval: the tracer "
+               "sees the surface of the interval's start while the crater deepens, so the "
+               "multiple-reflection gain lags. The keyhole depth of this tiny plate (240 µm thick, "
+               "no side walls, no surface tension or recoil) is not meaningful: melt runs off the "
+               "edges and the crater reaches the bottom within 0.4 ms." if fluid else
+               "- With fluid off the absorbed energy hardly depends on the interval (the flat "
+               "crater changes little what the tracer sees); what differs is what reaches the "
+               "particles."),
+              "- Remedy (for the coupling owner): re-detect the surface, or hand a deleted "
+              "particle's source to its neighbours, when a source particle evaporates.",
+              ""]
+        L.append("")
+    return "\n".join(L) + "\n"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--part", action="append", choices=["heat", "stefan", "rays", "recoil", "coupling"],
+                    help="run only this part (repeatable); default all")
+    ap.add_argument("--res", type=float, nargs="+",
+                    help="resolutions of the part: heat particles across, stefan dx in µm, "
+                         "coupling intervals in ms")
+    ap.add_argument("--quick", action="store_true", help="a fast subset of every part")
+    ap.add_argument("--fluid", action="store_true", help="coupling: run the scene with fluid on")
+    ap.add_argument("--coupling-seed", type=int, help="coupling: ray seed of the --res runs")
+    ap.add_argument("--no-docs", action="store_true", help="print only; do not touch docs/")
+    args = ap.parse_args(argv)
+    parts = args.part or ["heat", "stefan", "rays", "recoil", "coupling"]
+    if args.res and len(parts) != 1:
+        ap.error("--res needs exactly one --part")
+    FIG.mkdir(parents=True, exist_ok=True)
+    store = json.loads(STORE.read_text()) if STORE.exists() else {}
+    for part in parts:
+        machine = _machine()
+        t0 = time.perf_counter()
+        if part == "heat":
+            rows = part_heat(args.res or (HEAT_RES_QUICK if args.quick else HEAT_RES))
+        elif part == "stefan":
+            rows = part_stefan(args.res or (STEFAN_RES_QUICK if args.quick else STEFAN_RES))
+        elif part == "rays":
+            rows = part_rays(4 if args.quick else 12)
+        elif part == "recoil":
+            rows = part_recoil()
+        else:
+            rows = part_coupling(args.res or (COUPLING_RES_QUICK if args.quick else COUPLING_RES),
+                                 seed=args.coupling_seed, noise=not args.res,
+                                 fluid=args.fluid or None)
+        entry = {"rows": rows, "machine": machine, "part_wall_s": time.perf_counter() - t0,
+                 "quick": bool(args.quick), "fluid": bool(args.fluid)}
+        print(f"{part}: {entry['part_wall_s']:.1f} s", flush=True)
+        if args.res or args.no_docs:
+            continue  # single rows are printed, not stored over the full table
+        store[part + ("_fluid" if part == "coupling" and args.fluid else "")] = entry
+    if not args.no_docs:
+        STORE.write_text(json.dumps(store, indent=1))
+        plots(store)
+        (DOCS / "work_precision.md").write_text(markdown(store))
+        print(f"wrote {DOCS / 'work_precision.md'} and {FIG}/wp_*.png")
+
+
+if __name__ == "__main__":
+    main()
