@@ -16,6 +16,7 @@ import argparse
 import json
 import logging
 import os
+import queue
 import signal
 import subprocess
 import sys
@@ -128,10 +129,35 @@ def _tail_reader(stream, buf: deque):
     stream.close()
 
 
+def _line_reader(stream, lines: "queue.Queue"):
+    for line in iter(stream.readline, ""):
+        lines.put(line)
+    stream.close()
+    lines.put(None)  # end of the server's stdout
+
+
+def _stop(proc, sig=signal.SIGINT, timeout_s: float = 10.0) -> None:
+    """Signal ``proc`` (if still running) and wait; kill it if it does not end in time."""
+    if proc is None:
+        return
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
 def launch(scene: str, out: str, *, resume: bool = False, progress: bool = True) -> int:
     """Start ``sph-server`` and (if the scene has a laser) ``raytracer-client`` as two OS
-    processes on a free loopback port; draw one progress bar; forward Ctrl-C; exit non-zero
-    with the failing side's message when either fails."""
+    processes on a free loopback port; draw one progress bar; forward Ctrl-C (and SIGTERM);
+    exit non-zero with the failing side's message when either fails.
+
+    The children run in their own sessions (a Ctrl-C in the terminal reaches only the
+    launcher, which stops them in order), so the launcher watches both: a client that exits
+    with an error while the server waits for it stops the server at once.
+    """
     if not Path(scene).is_file():
         print(f"keyhole: error: scene file {scene} does not exist", file=sys.stderr)
         return 2
@@ -141,16 +167,34 @@ def launch(scene: str, out: str, *, resume: bool = False, progress: bool = True)
            "--bind", "tcp://127.0.0.1:0", "--announce"]
     if resume:
         cmd.append("--resume")
-    server = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                              env=env, start_new_session=True)
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+
+    old_term = signal.signal(signal.SIGTERM, on_term) if _is_main_thread() else None
     server_err: deque = deque(maxlen=40)
     client_err: deque = deque(maxlen=40)
-    threading.Thread(target=_tail_reader, args=(server.stderr, server_err), daemon=True).start()
-    client = None
-    bar = None
+    lines: queue.Queue = queue.Queue()
+    server = client = bar = None
     rc_client = None
     try:
-        for line in iter(server.stdout.readline, ""):
+        server = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                  env=env, start_new_session=True)
+        threading.Thread(target=_tail_reader, args=(server.stderr, server_err), daemon=True).start()
+        threading.Thread(target=_line_reader, args=(server.stdout, lines), daemon=True).start()
+        while True:
+            try:
+                line = lines.get(timeout=0.2)
+            except queue.Empty:
+                line = ""
+            if line is None:
+                break
+            if client is not None and rc_client is None and client.poll() not in (None, 0):
+                rc_client = client.returncode  # the tracer failed: the server would wait for ever
+                _stop(server, signal.SIGTERM)
+                break
+            if not line:
+                continue
             try:
                 ev = json.loads(line)
             except json.JSONDecodeError:
@@ -163,40 +207,46 @@ def launch(scene: str, out: str, *, resume: bool = False, progress: bool = True)
                 threading.Thread(target=_tail_reader, args=(client.stderr, client_err), daemon=True).start()
             elif ev.get("event") == "progress":
                 bar = _update_bar(bar, ev, progress)
-            if client is not None and client.poll() not in (None, 0) and rc_client is None:
-                rc_client = client.returncode
-                server.terminate()
         rc_server = server.wait()
-        if client is not None:
-            try:
-                rc_client = client.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                client.kill()
-                rc_client = client.wait()
+        if client is not None and rc_client is None:
+            if rc_server != 0:  # the server failed on its own: its message is the one to show
+                _stop(client)
+            else:  # the server said bye: the client ends by itself
+                try:
+                    rc_client = client.wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    client.kill()
+                    rc_client = client.wait()
     except KeyboardInterrupt:
         for proc in (server, client):
             if proc is not None and proc.poll() is None:
                 proc.send_signal(signal.SIGINT)
         for proc in (server, client):
-            if proc is not None:
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
+            _stop(proc)
         print("keyhole: interrupted", file=sys.stderr)
         return 130
     finally:
         if bar is not None:
             bar.close()
+        for proc in (server, client):  # never leave a child behind, whatever happened
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
     time.sleep(0.05)  # let the stderr readers drain
     if rc_client not in (None, 0):
         print(f"keyhole: the ray tracer failed (exit {rc_client}):\n" + "".join(client_err), file=sys.stderr)
-        return rc_client if rc_server == 0 else rc_server or 1
+        return rc_client
     if rc_server != 0:
         print(f"keyhole: the SPH server failed (exit {rc_server}):\n" + "".join(server_err), file=sys.stderr)
         return rc_server
     print(f"keyhole: results in {out}", file=sys.stderr)
     return 0
+
+
+def _is_main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
 
 
 def _update_bar(bar, ev: dict, enabled: bool):

@@ -1,0 +1,150 @@
+"""`keyhole run` (contract): both processes on loopback, failures named, Ctrl-C clean.
+
+The launcher is run as the console script would run it (``keyhole_main``, or the ``keyhole``
+script itself where it is installed beside this interpreter), on the tiny coupled scene.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import psutil
+import pytest
+
+from .helpers import ENV, kill_all
+
+pytestmark = pytest.mark.integration
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY_SCENE = ROOT / "tests" / "data" / "tiny_spot_weld.toml"
+
+
+def _keyhole_argv() -> list[str]:
+    script = Path(sys.executable).with_name("keyhole")
+    if script.is_file() and shutil.which(str(script)):
+        return [str(script)]
+    return [sys.executable, "-c", "import sys; from sph_server.cli import keyhole_main; sys.exit(keyhole_main())"]
+
+
+def _run(args, timeout_s):
+    proc = subprocess.Popen(_keyhole_argv() + args, cwd=ROOT, env=ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+        return proc.returncode, out, err
+    finally:
+        _kill_tree(proc)
+
+
+def _kill_tree(proc):
+    """Kill the launcher and anything it started (the children have sessions of their own)."""
+    try:
+        kids = psutil.Process(proc.pid).children(recursive=True)
+    except psutil.NoSuchProcess:
+        kids = []
+    kill_all(proc)
+    for k in kids:
+        try:
+            k.kill()
+        except psutil.NoSuchProcess:
+            pass
+    psutil.wait_procs(kids, timeout=10)
+
+
+def _scene_variant(tmp_path, name, *, replace=(), append=""):
+    text = TINY_SCENE.read_text()
+    for old, new in replace:
+        assert old in text, old
+        text = text.replace(old, new)
+    path = tmp_path / name
+    path.write_text(text + append)
+    return path
+
+
+@pytest.mark.timeout(180)
+def test_run_writes_the_summary(tmp_path):
+    out = tmp_path / "run"
+    rc, _, err = _run(["run", str(TINY_SCENE), "--out", str(out), "--no-progress"], 170)
+    assert rc == 0, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["scene"] == "tiny_spot_weld" and summary["exchanges"] == 2
+    assert f"results in {out}" in err
+
+
+@pytest.mark.timeout(60)
+def test_missing_scene_file_is_named(tmp_path):
+    missing = tmp_path / "no_such_scene.toml"
+    rc, _, err = _run(["run", str(missing), "--out", str(tmp_path / "o")], 50)
+    assert rc != 0
+    assert str(missing) in err and "does not exist" in err
+
+
+@pytest.mark.timeout(120)
+def test_unknown_scene_key_is_named_with_its_file(tmp_path):
+    scene = _scene_variant(tmp_path, "typo.toml", replace=[("n_rays = 2000", "n_rays = 2000\nn_rayz = 5")])
+    rc, _, err = _run(["run", str(scene), "--out", str(tmp_path / "o"), "--no-progress"], 110)
+    assert rc != 0
+    assert "SPH server failed" in err
+    assert "n_rayz" in err and str(scene) in err
+
+
+@pytest.mark.timeout(120)
+def test_failing_client_stops_the_run_with_the_clients_message(tmp_path):
+    """The server would wait minutes for a tracer; the launcher must notice the client died."""
+    scene = _scene_variant(tmp_path, "bad_optics.toml",
+                           replace=[("n_rays = 2000", 'n_rays = 2000\noptics = "no_such_table"')])
+    t0 = time.monotonic()
+    rc, _, err = _run(["run", str(scene), "--out", str(tmp_path / "o"), "--no-progress"], 110)
+    assert rc != 0
+    assert "ray tracer failed" in err and "no_such_table" in err, err
+    assert time.monotonic() - t0 < 60  # not the server's 600 s client wait
+
+
+def _wait_for_children(launcher, timeout_s=90):
+    """The launcher's server and client, once both are running."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        assert launcher.poll() is None, launcher.stderr.read()
+        kids = psutil.Process(launcher.pid).children()
+        cmds = [" ".join(k.cmdline()) for k in kids]
+        if any("sph_server" in c for c in cmds) and any("raytracer_client" in c for c in cmds):
+            return kids
+        time.sleep(0.05)
+    raise AssertionError("the launcher did not start both processes")
+
+
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signal_to_the_launcher_ends_both_children_and_exits_130(tmp_path, sig):
+    # 20 exchanges, so the run is still going when the signal comes
+    scene = _scene_variant(tmp_path, "longer.toml", replace=[("end_time = 2.0e-4", "end_time = 2.0e-3")])
+    launcher = subprocess.Popen(
+        _keyhole_argv() + ["run", str(scene), "--out", str(tmp_path / "o"), "--no-progress"],
+        cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True)
+    kids = []
+    try:
+        kids = _wait_for_children(launcher)
+        time.sleep(1.0)  # let the client say hello: the signal lands mid-run
+        assert all(k.is_running() for k in kids)
+        launcher.send_signal(sig)
+        rc = launcher.wait(60)
+        err = launcher.stderr.read()
+        assert rc == 130, err
+        assert "interrupted" in err
+        gone, alive = psutil.wait_procs(kids, timeout=5)
+        assert not alive, f"orphans left: {[k.cmdline() for k in alive]}"
+        assert not (tmp_path / "o" / "summary.json").exists()  # it really was stopped mid-run
+    finally:
+        for k in kids:
+            try:
+                k.kill()
+            except psutil.NoSuchProcess:
+                pass
+        _kill_tree(launcher)
