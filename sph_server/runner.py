@@ -36,7 +36,7 @@ import numpy as np
 from sph_server import particles as P
 from sph_server.heat_sources import deposit, triangle_centroids_areas
 from sph_server.keyhole_measures import measure_keyhole
-from sph_server.melt_physics import HeatingLimit, PhaseChangeStep
+from sph_server.melt_physics import EjectionLimit, HeatingLimit, PhaseChangeStep
 from sph_server.output import (CHECKPOINT_NAME, CheckpointError, _atomic_write_text, read_checkpoint,
                                run_scene, write_checkpoint, write_pvd, write_resolved_scene, write_vtu)
 from sph_server.scene import load_scene
@@ -110,6 +110,14 @@ class EnergyBook:
         return dict(self.__dict__)
 
 
+def _choose_threads(n: int) -> None:
+    """One numba thread below 20 000 particles: the parallel kernels' start-up costs more
+    than they gain there (measured 2.7x slower on a loaded 2-core machine at 4000 particles)."""
+    import numba
+
+    numba.set_num_threads(1 if n < 20_000 else numba.config.NUMBA_NUM_THREADS)
+
+
 def _total_enthalpy(sim) -> float:
     p = sim.particles
     return float(np.sum(p.m * p.h))
@@ -152,12 +160,15 @@ class CoupledRun:
             self.n_initial = r["particles_initial"]
             self.wall_before = r["wall_s"]
             evap = r["evaporated"]
+            evap_z0 = r["z0"]
         else:
+            evap_z0 = None
             self.sim = Simulation.from_scene(scene)
             self.n_initial = self.sim.particles.n
             self.book.enthalpy_initial_J = _total_enthalpy(self.sim)
             evap = None
         sim = self.sim
+        _choose_threads(sim.particles.n)
         self.phase = PhaseChangeStep(sim) if scene.physics.phase_change else None
         if self.phase is not None and evap is not None:
             self.phase.evaporated_mass, self.phase.evaporated_energy, self.phase.evaporated_count = evap
@@ -178,15 +189,33 @@ class CoupledRun:
                                                               marangoni=scene.physics.marangoni))
         if self.laser is not None or scene.physics.phase_change:
             sim.register_term(HeatingLimit(sim.params_table))
-        self._geometry()
+        self._geometry(evap_z0)
+        self.ejection = None
+        if scene.physics.fluid:
+            lo, hi = self._box_bounds(all_boxes=True)
+            self.ejection = EjectionLimit(lo, hi, margin=20 * sim.dx)
+            if evap is not None and len(evap) > 3:
+                self.ejection.ejected_mass, self.ejection.ejected_energy, self.ejection.ejected_count = evap[3:6]
         self.warnings: list[str] = []
 
     # ------------------------------------------------------------------ geometry of the beam
-    def _geometry(self):
-        boxes = [b for b in self.scene.boxes if b.kind != "wall"] or list(self.scene.boxes)
-        lo = np.min([b.lower for b in boxes], axis=0)
-        hi = np.max([b.upper for b in boxes], axis=0)
-        self.z0 = self.cfg.surface_z if self.cfg.surface_z is not None else float(hi[-1])
+    def _box_bounds(self, all_boxes=False):
+        boxes = list(self.scene.boxes)
+        if not all_boxes:
+            boxes = [b for b in boxes if b.kind != "wall"] or boxes
+        return np.min([b.lower for b in boxes], axis=0), np.max([b.upper for b in boxes], axis=0)
+
+    def _geometry(self, z0=None):
+        lo, hi = self._box_bounds()
+        self.plate_lo, self.plate_hi = lo, hi
+        if self.cfg.surface_z is not None:
+            self.z0 = self.cfg.surface_z
+        elif z0 is not None:
+            self.z0 = z0  # from the checkpoint
+        else:  # the top layer of particle centres: the flat surface the ray tracer first sees
+            p = self.sim.particles
+            movable = p.kind != P.KIND_WALL
+            self.z0 = float(p.x[movable, -1].max()) if movable.any() else float(hi[-1])
         if self.laser is None:
             return
         L = self.laser
@@ -194,7 +223,7 @@ class CoupledRun:
                                   else [(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, self.z0 + 1e-3])
         self.beam_vel = np.array(L.velocity if L.velocity is not None else [0.0, 0.0, 0.0])
         self.spot_radius = L.spot_diameter_m / 2
-        self.roi = self.cfg.region_radius_m or 2.0 * L.spot_diameter_m
+        self.roi = self.cfg.region_radius_m or 1.5 * L.spot_diameter_m
 
     def beam_at(self, t) -> dict:
         L = self.laser
@@ -236,7 +265,10 @@ class CoupledRun:
             sim.refresh_neighbours()
         bx, by = self.beam_at(t)["position"][:2]
         r2 = (p.x[:, 0] - bx) ** 2 + (p.x[:, 1] - by) ** 2
-        cand = (r2 < self.roi ** 2) & (p.kind != P.KIND_WALL)
+        # the plate's side faces are not the weld's surface: keep 2 dx away from them
+        inner = np.all((p.x[:, :2] > self.plate_lo[:2] + 2 * sim.dx)
+                       & (p.x[:, :2] < self.plate_hi[:2] - 2 * sim.dx), axis=1)
+        cand = (r2 < self.roi ** 2) & (p.kind != P.KIND_WALL) & inner
         is_surf, _ = detect_surface(p.x, sim.nbr_start, sim.nbr_idx, sim.support,
                                     math.radians(self.cfg.cone_angle_deg), cand)
         idx = np.flatnonzero(is_surf)
@@ -335,6 +367,8 @@ class CoupledRun:
                 self.book.deposited_J += dt * float(np.dot(p.m[free], p.q_source[free]))
             if self.phase is not None:
                 self.phase(sim)
+            if self.ejection is not None:
+                self.ejection(sim)
             if self.recoil is not None:
                 self.recoil.after_step(sim)
 
@@ -363,9 +397,11 @@ class CoupledRun:
             "scene_name": self.scene.name,
             "runner": {"k": self.k, "frame_index": self.frame_index, "book": self.book.as_dict(),
                        "keyhole": self.keyhole, "exchanges": self.exchanges, "pvd": self.pvd,
-                       "particles_initial": self.n_initial, "wall_s": self.wall_s(),
-                       "evaporated": [ph.evaporated_mass, ph.evaporated_energy, ph.evaporated_count]
-                       if ph else [0.0, 0.0, 0]}})
+                       "particles_initial": self.n_initial, "wall_s": self.wall_s(), "z0": self.z0,
+                       "evaporated": ([ph.evaporated_mass, ph.evaporated_energy, ph.evaporated_count]
+                                      if ph else [0.0, 0.0, 0])
+                       + ([self.ejection.ejected_mass, self.ejection.ejected_energy, self.ejection.ejected_count]
+                          if self.ejection else [0.0, 0.0, 0])}})
 
     def _final_particles(self):
         p = self.sim.particles
@@ -380,8 +416,11 @@ class CoupledRun:
         sim, b = self.sim, self.book
         ph = self.phase
         evap_J = ph.evaporated_energy if ph else 0.0
+        ej = self.ejection
+        ejected_J = ej.ejected_energy if ej else 0.0
         gain = _total_enthalpy(sim) - b.enthalpy_initial_J
-        residual = (gain + evap_J - b.deposited_J) / b.deposited_J if b.deposited_J > 0 else None
+        residual = ((gain + evap_J + ejected_J - b.deposited_J) / b.deposited_J
+                    if b.deposited_J > 0 else None)
         st = sim.stats.as_dict()
         warnings = list(st["warnings"])
         if self.recoil is not None and getattr(self.recoil, "unconverged", 0):
@@ -396,9 +435,11 @@ class CoupledRun:
             "particles_final": sim.particles.n,
             "particles_evaporated": ph.evaporated_count if ph else 0,
             "evaporated_mass_kg": ph.evaporated_mass if ph else 0.0,
+            "particles_ejected": ej.ejected_count if ej else 0,
             "keyhole": self.keyhole,
             "energy": {**{k: v for k, v in b.as_dict().items() if k != "enthalpy_initial_J"},
-                       "enthalpy_gain_J": gain, "evaporated_J": evap_J, "residual_rel": residual},
+                       "enthalpy_gain_J": gain, "evaporated_J": evap_J, "ejected_J": ejected_J,
+                       "residual_rel": residual},
             "stability": {"smallest_dt": st["smallest_dt"], "rejected_steps": st["rejected_steps"],
                           "governing": st["governing"], "warnings": warnings},
             "exchange_log": self.exchanges,

@@ -311,7 +311,8 @@ class CouplingConfig:
     exchange_interval_s : float, s — simulated time between surfaces. Default 1e-4 (paper).
     cone_angle_deg : float — scan-cone apex angle of the surface detection. Default 60.
     region_radius_m : float, m — surface detection and reconstruction only within this
-        distance of the beam axis; default 2 spot diameters.
+        distance of the beam axis; default 1.5 spot diameters (3 w: the Gaussian tail beyond
+        carries e^-18 of the power).
     reconstruction : "delaunay" (the paper's, convex craters) or "marching_cubes" (keeps
         undercuts). Default "delaunay".
     intensity_threshold : float, W/m² — triangles below it make no heat source. Default 100.

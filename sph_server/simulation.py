@@ -272,6 +272,7 @@ class Simulation:
         keep = np.flatnonzero(~np.asarray(mask, dtype=bool))
         self._apply_order(keep)
         self._disp_bound = math.inf
+        self._rates_valid = False
         return keep
 
     def add_particles(self, x, **fields) -> slice:
@@ -388,6 +389,11 @@ class Simulation:
         if self.particles.n != self._n_alloc:
             self._allocate()
             self._update_masks()
+        if (self.nbr_start is None or self.nbr_start.shape[0] != self.particles.n + 1
+                or math.isinf(self._disp_bound)):
+            # particles were added or deleted: the old list indexes rows that moved
+            self._rebuild_neighbours()
+            self._rates_valid = False
         if not self._rates_valid:
             self._evaluate(self.a, self.drho, self.dh)
             self._rates_valid = True
