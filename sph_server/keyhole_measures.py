@@ -146,3 +146,47 @@ def measure_keyhole(triangles, z0, beam_xy, spot_radius, region_radius, cut_dept
     depth = keyhole_depth(t.reshape(-1, 3), z0, beam_xy, region_radius, planar)
     radius = opening_radius(t, z0 - cut_depth, beam_xy, region_radius, planar)
     return KeyholeMeasures(depth, radius, depth / spot_radius)
+
+
+def axial_depth(triangles, z0, beam_xy, z_ceiling, probe_radius=0.0, n_probes=7):
+    """Depth of the surface along the beam axis: z0 minus the first surface a downward line
+    through the axis meets below ``z_ceiling``.
+
+    This is the keyhole depth as the beam sees it, and it is robust against stray surface
+    particles elsewhere in the region (a melt particle pushed into the solid, or one at the
+    bottom of the plate), which the lowest-vertex rule of :func:`keyhole_depth` would take.
+    Hits above ``z_ceiling`` (spatter droplets above the original surface) are ignored. The
+    line is probed at the axis and at ``n_probes − 1`` points on a circle of
+    ``probe_radius`` around it (so a line through a mesh edge or a pinhole still hits), and
+    the median depth is returned; 0 where no probe hits the mesh.
+
+    triangles : (m, 3, 3) float64, m; z0, z_ceiling : float, m; beam_xy : (2,) m.
+    Möller & Trumbore (1997) ray–triangle test, vectorised over triangles.
+    """
+    t = np.asarray(triangles, dtype=np.float64)
+    if t.ndim != 3 or t.shape[1:] != (3, 3):
+        raise ValueError(f"triangles must have shape (m, 3, 3), got {t.shape}")
+    if len(t) == 0:
+        return 0.0
+    bx, by = float(beam_xy[0]), float(beam_xy[1])
+    angles = np.linspace(0.0, 2 * np.pi, max(n_probes - 1, 1), endpoint=False)
+    probes = [(bx, by)] + [(bx + probe_radius * np.cos(a), by + probe_radius * np.sin(a))
+                           for a in angles] if probe_radius > 0 else [(bx, by)]
+    v0, e1, e2 = t[:, 0], t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+    d = np.array([0.0, 0.0, -1.0])
+    pvec = np.cross(d, e2)
+    det = np.einsum("ij,ij->i", e1, pvec)
+    ok = np.abs(det) > 1e-30 * np.max(np.abs(t)) ** 2
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    depths = []
+    for px, py in probes:
+        o = np.array([px, py, z_ceiling])
+        s_ = o - v0
+        u = np.einsum("ij,ij->i", s_, pvec) * inv
+        q = np.cross(s_, e1)
+        v = np.einsum("j,ij->i", d, q) * inv
+        dist = np.einsum("ij,ij->i", e2, q) * inv
+        hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (dist >= 0)
+        if hit.any():
+            depths.append(z0 - (z_ceiling - dist[hit].min()))
+    return float(np.median(depths)) if depths else 0.0

@@ -35,7 +35,7 @@ import numpy as np
 
 from sph_server import particles as P
 from sph_server.heat_sources import deposit, triangle_centroids_areas
-from sph_server.keyhole_measures import measure_keyhole
+from sph_server.keyhole_measures import axial_depth, measure_keyhole
 from sph_server.melt_physics import EjectionLimit, HeatingLimit, PhaseChangeStep
 from sph_server.output import (CHECKPOINT_NAME, CheckpointError, _atomic_write_text, read_checkpoint,
                                run_scene, write_checkpoint, write_pvd, write_resolved_scene, write_vtu)
@@ -197,6 +197,7 @@ class CoupledRun:
             if evap is not None and len(evap) > 3:
                 self.ejection.ejected_mass, self.ejection.ejected_energy, self.ejection.ejected_count = evap[3:6]
         self.warnings: list[str] = []
+        self._sources = None
 
     # ------------------------------------------------------------------ geometry of the beam
     def _box_bounds(self, all_boxes=False):
@@ -319,12 +320,14 @@ class CoupledRun:
                 b.escaped_J += res.escaped_W * dt_ex
                 b.lost_J += res.lost_W * dt_ex
                 b.source_lost_J += (dep.lost_W + dep.below_threshold_W) * dt_ex
-                km = measure_keyhole(tri, self.z0, np.array(beam["position"][:2]), self.spot_radius,
-                                     self.roi, sim.dx) if len(tri) else None
-                self.keyhole.append({"t": t_k,
-                                     "depth_m": float(km.depth_m) if km else 0.0,
+                axis = np.array(beam["position"][:2])
+                km = measure_keyhole(tri, self.z0, axis, self.spot_radius, self.roi, sim.dx) if len(tri) else None
+                depth = max(axial_depth(tri, self.z0, axis, self.z0 + sim.dx, probe_radius=0.5 * sim.dx), 0.0)
+                self.keyhole.append({"t": t_k, "depth_m": depth,
                                      "radius_m": float(km.radius_m) if km else 0.0,
-                                     "aspect_ratio": float(km.aspect_ratio) if km else 0.0})
+                                     "aspect_ratio": depth / self.spot_radius,
+                                     "lowest_surface_m": float(km.depth_m) if km else 0.0})
+                self._sources = (cent, areas, res.intensity.astype(np.float64))
                 rec.update({"triangles": int(len(tri)), "surface_particles": n_surf,
                             "incident_W": res.incident_W, "absorbed_W": res.absorbed_W,
                             "deposited_W": dep.deposited_W, "trace_s": res.trace_s,
@@ -365,12 +368,28 @@ class CoupledRun:
             if sim.heat_source_on:
                 free = p.heat_bc == P.HEAT_FREE
                 self.book.deposited_J += dt * float(np.dot(p.m[free], p.q_source[free]))
+            n_before = p.n
             if self.phase is not None:
                 self.phase(sim)
             if self.ejection is not None:
                 self.ejection(sim)
+            if p.n != n_before and self._sources is not None:
+                self._redeposit()
             if self.recoil is not None:
                 self.recoil.after_step(sim)
+
+    def _redeposit(self):
+        """Particles were deleted (evaporated or ejected) mid-interval: hand the held
+        intensities to the particles now in reach, so the interval's sources still carry
+        Σ I_s A_s (eqs. 8–10) instead of losing the deleted particles' share."""
+        sim, cfg = self.sim, self.cfg
+        p = sim.particles
+        cent, areas, intensity = self._sources
+        q = np.zeros(p.n)
+        can = (p.kind != P.KIND_WALL) & (p.heat_bc == P.HEAT_FREE)
+        deposit(cent, areas, intensity, p.x, p.m, p.rho, can, q,
+                threshold=cfg.intensity_threshold, min_reach=cfg.min_reach_dx * sim.dx)
+        sim.set_heat_source(q)
 
     def wall_s(self) -> float:
         return self.wall_before + time.perf_counter() - self.wall0
