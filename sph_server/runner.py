@@ -49,7 +49,8 @@ def run(scene_path, out_dir, *, endpoint="tcp://127.0.0.1:5555", resume=False, a
         peer_timeout_s=30.0, client_wait_s=600.0, on_listen=None, on_progress=None) -> dict:
     """Run ``scene_path`` into ``out_dir``; returns the summary (also ``summary.json``)."""
     scene = load_scene(scene_path)
-    if scene.sections.get("laser") is None and not scene.physics.phase_change:
+    ph = scene.physics
+    if scene.sections.get("laser") is None and not (ph.phase_change or ph.surface_tension):
         if on_listen is not None:
             on_listen(None, False)
         return run_scene(scene_path, out_dir, resume=resume)

@@ -552,8 +552,9 @@ def scene_from_dict(doc: dict, path: str = "<dict>") -> Scene:
             err("box", "physics.fluid is on but no box has kind = 'fluid'")
     if physics.heat_conduction and "material" not in top:
         err("material", "is required when physics.heat_conduction is on")
-    if (physics.phase_change or sections.get("laser") is not None) and "material" not in top:
-        err("material", "is required for phase change and for a laser")
+    if ((physics.phase_change or physics.surface_tension or sections.get("laser") is not None)
+            and "material" not in top):
+        err("material", "is required for phase change, surface tension and a laser")
     if sections.get("laser") is not None:
         if dim != 3:
             err("dim", "a scene with [laser] must be 3D (the ray tracer traces 3D surfaces)")
