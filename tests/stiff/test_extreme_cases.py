@@ -113,7 +113,7 @@ def test_20kW_on_a_tenth_mm_spot_stays_bounded(tmp_path):
     e = s["energy"]
     assert s["particles_evaporated"] == 0
     assert e["deposited_J"] + e["source_lost_J"] == pytest.approx(e["absorbed_J"], rel=1e-6)
-    # hot but bounded: the hottest particle is below the model's vapour range end
+    # the spot really is heated in the one interval (well above 300 K), yet stays finite
     assert run.sim.particles.T.max() > 1500.0
 
 
@@ -226,24 +226,63 @@ def test_deep_narrow_keyhole_traps_rays_and_books_them(reflection):
 # ---------------------------------------------------------------------------------------------
 # (5) all particles near the beam evaporating: very high power on a thin plate
 
-def test_thin_plate_under_20kW_evaporates_and_keeps_the_book(tmp_path):
-    s, run, _ = coupled(tmp_path, power=20000.0, spot=1e-4, dx=20e-6, end=2e-6, interval=1e-6)
+DX_EVAP = 20e-6
+
+
+@pytest.fixture(scope="module")
+def evaporating_run(tmp_path_factory):
+    """20 kW on a 0.1 mm spot over a 3-layer plate for 2 µs (two exchanges): particles at
+    the centre evaporate in the second interval."""
+    return coupled(tmp_path_factory.mktemp("evap"), power=20000.0, spot=1e-4, dx=DX_EVAP,
+                   end=2e-6, interval=1e-6)
+
+
+def _check_evaporating(s):
     assert s["particles_evaporated"] > 0
     e = s["energy"]
     assert abs(e["residual_rel"]) < 1e-6
-    assert s["particles_final"] == s["particles_initial"] - s["particles_evaporated"] - s["particles_ejected"]
+    assert (s["particles_final"]
+            == s["particles_initial"] - s["particles_evaporated"] - s["particles_ejected"])
     assert e["evaporated_J"] > 0 and s["evaporated_mass_kg"] > 0
+    # what left as vapour carried at least the enthalpy at the end of evaporation
+    h_ev1 = en.h_evap_end(en.thermo_params_table([load_material("iron")])[0])
+    assert e["evaporated_J"] >= h_ev1 * s["evaporated_mass_kg"] * (1 - 1e-12)
+
+
+def test_thin_plate_under_20kW_evaporates_and_keeps_the_book(evaporating_run):
+    s, _, _ = evaporating_run
+    _check_evaporating(s)
 
 
 @pytest.mark.xfail(strict=True, reason=(
     "runner.CoupledRun._redeposit drops DepositResult.lost_W: after particles evaporate "
     "mid-interval, sources whose only receivers were deleted are neither deposited nor "
     "booked in source_lost_J (absorbed_J > deposited_J + source_lost_J)"))
-def test_absorbed_power_is_deposited_or_booked_when_particles_evaporate(tmp_path):
-    s, _, _ = coupled(tmp_path, power=20000.0, spot=1e-4, dx=20e-6, end=2e-6, interval=1e-6)
+def test_absorbed_power_is_deposited_or_booked_when_particles_evaporate(evaporating_run):
+    s, _, _ = evaporating_run
     assert s["particles_evaporated"] > 0
     e = s["energy"]
     assert e["deposited_J"] + e["source_lost_J"] == pytest.approx(e["absorbed_J"], rel=1e-6)
+
+
+@pytest.mark.slow
+def test_two_layer_plate_under_20kW_for_6us(tmp_path):
+    s, run, _ = coupled(tmp_path, power=20000.0, spot=1e-4, dx=20e-6, end=6e-6, interval=2e-6, nz=2)
+    _check_evaporating(s)
+    assert s["particles_evaporated"] + s["particles_ejected"] >= 10
+    # the top layer on the beam axis is gone (evaporated or thrown out)
+    p = run.sim.particles
+    r = np.hypot(p.x[:, 0], p.x[:, 1])
+    assert not np.any((r < 0.5 * DX_EVAP) & (p.x[:, 2] > -0.5 * DX_EVAP) & (p.kind != 2))
+
+
+def test_dt_min_above_the_heating_limit_stops_with_its_name(tmp_path):
+    doc = plate_doc(power=20000.0, spot=1e-4, dx=20e-6, end=1e-6, interval=1e-6, nx=4, nz=2)
+    doc["solver"]["dt_min"] = 1e-8  # the heating limit needs ~1e-9 s here
+    scene = scene_from_dict(doc, str(tmp_path / "stiff.toml"))
+    with pytest.raises(SolverError, match=r"limit 'heating' is below solver\.dt_min"):
+        run_direct(scene, tmp_path)
+    assert not (tmp_path / "summary.json").exists()  # no half-written results
 
 
 # ---------------------------------------------------------------------------------------------
@@ -299,6 +338,5 @@ def test_non_finite_heat_source_is_refused_by_name():
     sim = _block()
     q = np.zeros(sim.particles.n)
     q[0] = np.inf
-    with pytest.raises((SolverError, ValueError), match="(?i)q|heat|finite"):
+    with pytest.raises(ValueError, match="q_source contains non-finite"):
         sim.set_heat_source(q)
-        sim.step()
