@@ -199,6 +199,7 @@ class CoupledRun:
                 self.ejection.ejected_mass, self.ejection.ejected_energy, self.ejection.ejected_count = evap[3:6]
         self.warnings: list[str] = []
         self._sources = None
+        self._absorbed_W = 0.0
 
     # ------------------------------------------------------------------ geometry of the beam
     def _box_bounds(self, all_boxes=False):
@@ -320,14 +321,9 @@ class CoupledRun:
                 b.absorbed_J += res.absorbed_W * dt_ex
                 b.escaped_J += res.escaped_W * dt_ex
                 b.lost_J += res.lost_W * dt_ex
-                b.source_lost_J += (dep.lost_W + dep.below_threshold_W) * dt_ex
-                axis = np.array(beam["position"][:2])
-                km = measure_keyhole(tri, self.z0, axis, self.spot_radius, self.roi, sim.dx) if len(tri) else None
-                depth = max(axial_depth(tri, self.z0, axis, self.z0 + sim.dx, probe_radius=0.5 * sim.dx), 0.0)
-                self.keyhole.append({"t": t_k, "depth_m": depth,
-                                     "radius_m": float(km.radius_m) if km else 0.0,
-                                     "aspect_ratio": depth / self.spot_radius,
-                                     "lowest_surface_m": float(km.depth_m) if km else 0.0})
+                # what the sources carry; the per-step shortfall is booked in _advance
+                self._absorbed_W = dep.deposited_W + dep.lost_W + dep.below_threshold_W
+                self.keyhole.append(self._measure(tri, beam, t_k))
                 self._sources = (cent, areas, res.intensity.astype(np.float64))
                 rec.update({"triangles": int(len(tri)), "surface_particles": n_surf,
                             "incident_W": res.incident_W, "absorbed_W": res.absorbed_W,
@@ -346,6 +342,8 @@ class CoupledRun:
             if on_progress is not None:
                 on_progress(t=sim.t, t_end=end, steps=sim.stats.steps, exchange=self.k,
                             wall_s=self.wall_s(), particles=sim.particles.n)
+        if self.laser is not None and (not self.keyhole or self.keyhole[-1]["t"] < sim.t - 1e-12 * end):
+            self._measure_final()
         if oc.interval <= 0 or self.pvd[-1][0] < sim.t:
             self._frame()
         self._checkpoint()
@@ -368,7 +366,11 @@ class CoupledRun:
             p = sim.particles
             if sim.heat_source_on:
                 free = p.heat_bc == P.HEAT_FREE
-                self.book.deposited_J += dt * float(np.dot(p.m[free], p.q_source[free]))
+                dep_W = float(np.dot(p.m[free], p.q_source[free]))
+                self.book.deposited_J += dt * dep_W
+                # absorbed power that reached no particle in this step (below the threshold,
+                # out of reach, or its receivers evaporated mid-interval): booked, not dropped
+                self.book.source_lost_J += dt * max(self._absorbed_W - dep_W, 0.0)
             n_before = p.n
             if self.phase is not None:
                 self.phase(sim)
@@ -378,6 +380,25 @@ class CoupledRun:
                 self._redeposit()
             if self.recoil is not None:
                 self.recoil.after_step(sim)
+
+    def _measure(self, tri, beam, t) -> dict:
+        """Keyhole depth along the axis, mouth radius, aspect ratio depth / spot radius."""
+        dx = self.sim.dx
+        axis = np.array(beam["position"][:2])
+        km = measure_keyhole(tri, self.z0, axis, self.spot_radius, self.roi, dx) if len(tri) else None
+        depth = max(axial_depth(tri, self.z0, axis, self.z0 + dx, probe_radius=0.5 * dx), 0.0)
+        return {"t": t, "depth_m": depth, "radius_m": float(km.radius_m) if km else 0.0,
+                "aspect_ratio": depth / self.spot_radius,
+                "lowest_surface_m": float(km.depth_m) if km else 0.0}
+
+    def _measure_final(self):
+        """The surface at the end time (no exchange follows it): measured and written."""
+        from protocol.stl import encode_stl
+
+        t = self.sim.t
+        tri, _, _ = self.surface(t)
+        (self.out / "surfaces" / f"surface_{self.k:04d}_final.stl").write_bytes(encode_stl(tri))
+        self.keyhole.append(self._measure(tri, self.beam_at(t), t))
 
     def _redeposit(self):
         """Particles were deleted (evaporated or ejected) mid-interval: hand the held

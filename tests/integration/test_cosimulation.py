@@ -54,6 +54,7 @@ def test_summary_is_complete_and_energy_book_closes(run_dir):
 def test_keyhole_deepens(run_dir):
     kh = json.loads((run_dir / "summary.json").read_text())["keyhole"]
     depths = [k["depth_m"] for k in kh]
+    assert len(kh) == 4 and abs(kh[-1]["t"] - 1.5e-4) < 1e-12  # 3 exchanges + the end time
     assert depths[0] == 0.0
     assert all(b >= a for a, b in zip(depths, depths[1:])) and depths[-1] > depths[0]
     for k in kh:
@@ -62,7 +63,7 @@ def test_keyhole_deepens(run_dir):
 
 def test_outputs_for_paraview_and_plots(run_dir):
     stls = sorted((run_dir / "surfaces").glob("surface_*.stl"))
-    assert len(stls) == 3
+    assert len(stls) == 4  # one per exchange, and the surface at the end time
     for p in stls:
         tri = read_stl_file(p)
         assert len(tri) > 100 and np.isfinite(tri).all()

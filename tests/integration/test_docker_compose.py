@@ -174,10 +174,11 @@ def test_compose_services_run_end_to_end(tmp_path):
     assert ENERGY_KEYS <= set(summary["energy"]), ENERGY_KEYS - set(summary["energy"])
     assert summary["scene"] == "tiny_spot_weld"
     assert summary["exchanges"] == 2 and summary["sim_time_s"] == pytest.approx(2e-4)
-    assert len(summary["keyhole"]) == summary["exchanges"]
+    assert len(summary["keyhole"]) == summary["exchanges"] + 1  # and the end time
     assert all({"t", "depth_m", "radius_m", "aspect_ratio"} <= set(k) for k in summary["keyhole"])
     assert summary["energy"]["absorbed_J"] > 0
     stls = sorted((out / "surfaces").glob("*.stl"))
-    assert [p.name for p in stls] == [f"surface_{k:04d}.stl" for k in range(summary["exchanges"])]
+    n = summary["exchanges"]
+    assert [p.name for p in stls] == [f"surface_{k:04d}.stl" for k in range(n)] + [f"surface_{n:04d}_final.stl"]
     assert all(p.stat().st_size > 84 for p in stls)
     assert "served 2 surface(s)" in (tmp_path / "raytracer.err").read_text()

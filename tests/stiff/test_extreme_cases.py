@@ -254,10 +254,6 @@ def test_thin_plate_under_20kW_evaporates_and_keeps_the_book(evaporating_run):
     _check_evaporating(s)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "runner.CoupledRun._redeposit drops DepositResult.lost_W: after particles evaporate "
-    "mid-interval, sources whose only receivers were deleted are neither deposited nor "
-    "booked in source_lost_J (absorbed_J > deposited_J + source_lost_J)"))
 def test_absorbed_power_is_deposited_or_booked_when_particles_evaporate(evaporating_run):
     s, _, _ = evaporating_run
     assert s["particles_evaporated"] > 0
