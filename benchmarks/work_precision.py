@@ -140,38 +140,8 @@ def _f(x):
     return x if math.isfinite(x) else None
 
 
-class DirectExchange:
-    """The ray tracer called in-process in place of ``sph_server.coupling.ExchangeServer``.
-
-    Same path as a real client (``raytracer_client.client_loop.trace_surface`` on a
-    ``protocol.messages.Surface`` built from the server's STL bytes, with the session's
-    welcome settings), without sockets: for benchmarks only.
-    """
-
-    def __init__(self, run):
-        from raytracer_client.client_loop import TracerSettings
-        from raytracer_client.optics import ConstantAbsorptivity, OpticsTable
-
-        w = run.welcome()
-        self.settings = TracerSettings.from_welcome(w["tracer"], w["beam"])
-        opt = w["optics"]
-        if opt["kind"] == "constant":
-            self.optics = ConstantAbsorptivity(opt["absorptivity"])
-        else:
-            self.optics = OpticsTable.builtin(opt["name"])
-        self.trace_s = 0.0
-
-    def exchange(self, step, t, stl, temperature, beam):
-        from protocol.messages import Surface
-        from raytracer_client.client_loop import trace_surface
-        from sph_server.coupling import ExchangeResult
-
-        msg = Surface(session_id="benchmark", step=step, t=t, beam=beam, stl=stl,
-                      temperature=np.asarray(temperature, dtype=np.float32))
-        r = trace_surface(msg, self.settings, self.optics)
-        self.trace_s += r.trace_s
-        return ExchangeResult(step, np.asarray(r.intensity), r.incident_W, r.absorbed_W,
-                              r.escaped_W, r.lost_W, r.n_rays, r.trace_s, 0.0, 1)
+# The in-process tracer (no sockets) shared with the tests.
+from tests.direct_exchange import DirectExchange  # noqa: E402
 
 
 def coupled_run(interval_ms, seed=None, fluid=None, scene_path=COUPLING_SCENE):
