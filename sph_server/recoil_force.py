@@ -58,6 +58,7 @@ def _apply(idx, is_surface, normal, h, m, material, thermo, recoil, area, dt, mo
     ts = np.empty(1)
     ps = np.empty(1)
     cv = np.empty(1, dtype=np.bool_)
+    n_unconverged = 0
     for k in range(idx.shape[0]):
         i = idx[k]
         if not is_surface[i]:
@@ -72,11 +73,14 @@ def _apply(idx, is_surface, normal, h, m, material, thermo, recoil, area, dt, mo
         q[0] = excess * m[i] / dt
         ar[0] = area
         surface_state_kernel(q, ar, recoil[mat], ts, ps, cv)
+        if not cv[0] and q[0] > 0.0:
+            n_unconverged += 1
         T_out[i] = ts[0]
         p_out[i] = ps[0]
         f = ps[0] * area / m[i]
         for d in range(dim):
             a[i, d] -= f * normal[i, d]
+    return n_unconverged
 
 
 class RecoilPressure:
@@ -105,6 +109,7 @@ class RecoilPressure:
         self.p_recoil = np.zeros(0)
         self._h_prev = np.zeros(0)
         self.last_power_W = 0.0
+        self.unconverged = 0  # evaluations where eq. 5 had no root (Q_s beyond the model)
 
     def _resize(self, n):
         if self.p_recoil.shape[0] != n:
@@ -139,5 +144,5 @@ class RecoilPressure:
                               is_surface, normal)
         idx = np.flatnonzero(cand)
         area = sim.dx ** (sim.dim - 1)
-        _apply(idx, is_surface, normal, p.h, p.m, p.material, self.thermo, self.recoil, area,
+        self.unconverged += _apply(idx, is_surface, normal, p.h, p.m, p.material, self.thermo, self.recoil, area,
                sim.dt, self.mode_increment, self._h_prev, a, self.T_surface, self.p_recoil)
