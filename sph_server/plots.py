@@ -6,6 +6,8 @@
   axis at the end of the run (paper Fig. 6), from ``final_particles.npz``.
 - ``phase_transitions.png``: the same section coloured by the number of phase transitions
   (paper Fig. 7: 0 never melted, 1 still liquid, 2 melted and solidified, …).
+- ``surfaces.png``: the surface sent to the ray tracer at every exchange, cut through the beam
+  axis (paper Fig. 5 shows the same meshes in 3D; open ``surfaces/*.stl`` in ParaView).
 """
 
 from __future__ import annotations
@@ -84,6 +86,42 @@ def plot_sections(npz_path: Path, out_dir: Path) -> list[Path]:
     return paths
 
 
+def plot_surfaces(run_dir: Path, summary: dict, path: Path) -> Path | None:
+    """Profiles z(x) of the exchanged surfaces near the plane y = beam y (Fig. 5 as a cut)."""
+    from protocol.stl import read_stl_file
+
+    stls = sorted((run_dir / "surfaces").glob("surface_*.stl"))
+    if not stls:
+        return None
+    dx = float(summary.get("resolution", {}).get("dx_m", 1e-5))
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    cmap = plt.get_cmap("viridis")
+    times = [k["t"] for k in summary.get("keyhole", [])]
+    for i, p in enumerate(stls):
+        tri = read_stl_file(p).astype(np.float64)
+        if not len(tri):
+            continue
+        v = tri.reshape(-1, 3)
+        y0 = np.median(v[:, 1])
+        near = np.abs(v[:, 1] - y0) < 0.75 * dx
+        if not near.any():
+            continue
+        order = np.argsort(v[near, 0])
+        label = f"{times[i] * 1e3:.2f} ms" if i < len(times) else p.stem
+        ax.plot(v[near, 0][order] * 1e3, v[near, 2][order] * 1e3, ".-", ms=2, lw=0.8,
+                color=cmap(i / max(len(stls) - 1, 1)), label=label)
+    ax.set_xlabel("x [mm]")
+    ax.set_ylabel("z [mm]")
+    ax.set_aspect("equal")
+    ax.set_title("surfaces sent to the ray tracer, cut through the beam axis")
+    ax.legend(fontsize=6, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def plot_run(run_dir) -> list[Path]:
     """Draw every plot the files in ``run_dir`` allow; return their paths."""
     d = Path(run_dir)
@@ -96,4 +134,7 @@ def plot_run(run_dir) -> list[Path]:
         paths.append(plot_keyhole(summary, d / "keyhole.png"))
     if (d / "final_particles.npz").exists():
         paths += plot_sections(d / "final_particles.npz", d)
+    surf = plot_surfaces(d, summary, d / "surfaces.png")
+    if surf is not None:
+        paths.append(surf)
     return paths

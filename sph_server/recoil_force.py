@@ -6,11 +6,14 @@ n̂_i), the power spent in evaporation Q_s,i follows from eq. 4,
 
     Q_s,i = (h_i − h_ev0) m_i / Δt                          (``mode = "eq4"``, the paper's)
 
-or, by default (``mode = "increment"``), from the enthalpy that entered the evaporation range
-during the step, Q_s,i = [c(h_i) − c(h_i at step start)]⁺ m_i / Δt with c(h) = clip(h − h_ev0,
-0, H_v) (``sph_server.recoil.evaporation_power_increment``). The paper's form makes p_s grow
-as 1/Δt at a fixed excess enthalpy (docs/recoil_dt_study.md); the increment form gives the
-reference T_s, p_s at every Δt for a particle absorbing a given power. The surface temperature
+or, by default (``mode = "increment"``), from the power that flows into the evaporation range
+now, Q_s,i = m_i max(dh_i/dt, 0) for h_ev0 < h_i < h_ev1 — the continuous form of
+``sph_server.recoil.evaporation_power_increment`` (the enthalpy that entered the range in a step,
+divided by the step). The paper's form makes p_s grow as 1/Δt at a fixed excess enthalpy
+(docs/recoil_dt_study.md); the rate form gives the reference T_s, p_s at every Δt for a particle
+absorbing a given power, and needs neither the step length nor the enthalpy at its start (so a
+step cut short to land on an exchange time, or an evaluation repeated at the start of a step,
+does not change it). The surface temperature
 T_s and recoil pressure p_s from eqs. 5 and 2 (``sph_server.recoil.surface_state_kernel``)
 with the particle's surface area A_i = dx^(dim−1), and the pressure acts on that area,
 pushing into the melt:
@@ -21,8 +24,8 @@ The particle is in contact with its neighbours through the SPH pressure, so the 
 passed on to the surrounding melt. Evaporating particles that are not on the surface get no
 recoil (their vapour has nowhere to go).
 
-Δt in eq. 4 is the length of the previous step (``sim.dt``); at the first step, where no
-step was taken yet, no recoil is applied. The term keeps the last T_s and p_s per particle
+Δt in eq. 4 (``mode = "eq4"`` only) is the length of the previous step (``sim.dt``); at the
+first step, where no step was taken yet, eq. 4 applies no recoil. The term keeps the last T_s and p_s per particle
 (``T_surface``, ``p_recoil``) for output.
 """
 
@@ -50,7 +53,7 @@ def _candidates(h, phase, mobile, material, thermo, out):
 
 @njit(cache=True)
 def _apply(idx, is_surface, normal, h, m, material, thermo, recoil, area, dt, mode_increment,
-           h_prev, a, T_out, p_out):
+           dh, a, T_out, p_out):
     """Eq. 4 → eqs. 5, 2 → a_i += −p_s A n̂ / m for the listed surface particles."""
     dim = a.shape[1]
     q = np.empty(1)
@@ -66,11 +69,10 @@ def _apply(idx, is_surface, normal, h, m, material, thermo, recoil, area, dt, mo
         mat = material[i]
         hv = thermo[mat, H_V]
         h0 = thermo[mat, H_EV0]
-        excess = min(h[i] - h0, hv)
         if mode_increment:
-            prev = min(max(h_prev[i] - h0, 0.0), hv)
-            excess = max(excess - prev, 0.0)
-        q[0] = excess * m[i] / dt
+            q[0] = m[i] * max(dh[i], 0.0) if h[i] < h0 + hv else 0.0
+        else:
+            q[0] = min(h[i] - h0, hv) * m[i] / dt
         ar[0] = area
         surface_state_kernel(q, ar, recoil[mat], ts, ps, cv)
         if not cv[0] and q[0] > 0.0:
@@ -115,25 +117,24 @@ class RecoilPressure:
         if self.p_recoil.shape[0] != n:
             self.T_surface = np.zeros(n)
             self.p_recoil = np.zeros(n)
-            self._h_prev = np.zeros(n)
 
     def on_permute(self, order):
-        for name in ("T_surface", "p_recoil", "_h_prev"):
+        for name in ("T_surface", "p_recoil"):
             arr = getattr(self, name)
             if arr.shape[0] > int(np.max(order, initial=-1)):
                 setattr(self, name, arr[order])
 
     def after_step(self, sim):
-        """Remember h for the increment mode (called by the runner after every step)."""
+        """Per-step hook of the runner (nothing to keep: the rate form is stateless)."""
         self._resize(sim.particles.n)
-        np.copyto(self._h_prev, sim.particles.h)
 
     def add_rates(self, sim, a, dh):
         p = sim.particles
         n = p.n
         self._resize(n)
         self.p_recoil[:] = 0.0
-        if sim.dt <= 0.0 or n == 0:
+        self.T_surface[:] = 0.0
+        if n == 0 or dh is None or (not self.mode_increment and sim.dt <= 0.0):
             return
         cand = np.zeros(n, dtype=np.bool_)
         if _candidates(p.h, p.phase, sim.mobile, p.material, self.thermo, cand) == 0:
@@ -145,4 +146,4 @@ class RecoilPressure:
         idx = np.flatnonzero(cand)
         area = sim.dx ** (sim.dim - 1)
         self.unconverged += _apply(idx, is_surface, normal, p.h, p.m, p.material, self.thermo, self.recoil, area,
-               sim.dt, self.mode_increment, self._h_prev, a, self.T_surface, self.p_recoil)
+               max(sim.dt, 1e-300), self.mode_increment, dh, a, self.T_surface, self.p_recoil)

@@ -172,7 +172,7 @@ class CoupledRun:
         _choose_threads(sim.particles.n)
         self.phase = PhaseChangeStep(sim) if scene.physics.phase_change else None
         if self.phase is not None and evap is not None:
-            self.phase.evaporated_mass, self.phase.evaporated_energy, self.phase.evaporated_count = evap
+            self.phase.evaporated_mass, self.phase.evaporated_energy, self.phase.evaporated_count = evap[:3]
         self.recoil = None
         if scene.physics.recoil:
             from sph_server.enthalpy import thermo_params_table
@@ -183,6 +183,8 @@ class CoupledRun:
                                          math.radians(self.cfg.cone_angle_deg), scene.physics.recoil_mode)
             sim.register_term(self.recoil)
             self.recoil.after_step(sim)
+            if resume:
+                self.recoil.unconverged = int(r.get("recoil_unconverged", 0))
         if scene.physics.surface_tension:
             from sph_server.surface_tension import SurfaceTensionCSF
 
@@ -190,6 +192,7 @@ class CoupledRun:
                                                               marangoni=scene.physics.marangoni))
         if self.laser is not None or scene.physics.phase_change:
             sim.register_term(HeatingLimit(sim.params_table))
+
         self._geometry(evap_z0)
         self.ejection = None
         if scene.physics.fluid:
@@ -264,8 +267,8 @@ class CoupledRun:
         """
         sim = self.sim
         p = sim.particles
-        if sim.nbr_start is None:
-            sim.refresh_neighbours()
+        if sim.nbr_start is None or sim.nbr_start.shape[0] != p.n + 1:
+            sim.refresh_neighbours()  # particles were deleted since the last step
         bx, by = self.beam_at(t)["position"][:2]
         r2 = (p.x[:, 0] - bx) ** 2 + (p.x[:, 1] - by) ** 2
         # the plate's side faces are not the weld's surface: keep 2 dx away from them
@@ -281,6 +284,8 @@ class CoupledRun:
             tri, tri_T = reconstruct_delaunay(p.x[idx], p.T[idx])
         else:
             sel = np.flatnonzero(cand | (r2 < (self.roi + 3 * sim.h) ** 2))
+            if sel.size == 0:
+                return np.zeros((0, 3, 3)), np.zeros(0), 0
             lo = np.array([bx - self.roi, by - self.roi, p.x[sel, 2].min() - 2 * sim.h])
             hi = np.array([bx + self.roi, by + self.roi, p.x[sel, 2].max() + 2 * sim.h])
             vol = p.m[sel] / p.rho[sel]
@@ -298,6 +303,8 @@ class CoupledRun:
         oc = scene.output
         if self.k == 0 and self.frame_index == 0:
             self._frame()
+        if self.keyhole and self.keyhole[-1].get("final") and self.k < n_ex:
+            self.keyhole.pop()  # a resumed run goes on past its old end: that surface is re-measured
         while self.k < n_ex:
             k = self.k
             t_k = k * interval
@@ -344,7 +351,7 @@ class CoupledRun:
                             wall_s=self.wall_s(), particles=sim.particles.n)
         if self.laser is not None and (not self.keyhole or self.keyhole[-1]["t"] < sim.t - 1e-12 * end):
             self._measure_final()
-        if oc.interval <= 0 or self.pvd[-1][0] < sim.t:
+        if oc.interval <= 0 or not self.pvd or self.pvd[-1][0] < sim.t:
             self._frame()
         self._checkpoint()
         summary = self.summary()
@@ -398,7 +405,7 @@ class CoupledRun:
         t = self.sim.t
         tri, _, _ = self.surface(t)
         (self.out / "surfaces" / f"surface_{self.k:04d}_final.stl").write_bytes(encode_stl(tri))
-        self.keyhole.append(self._measure(tri, self.beam_at(t), t))
+        self.keyhole.append({**self._measure(tri, self.beam_at(t), t), "final": True})
 
     def _redeposit(self):
         """Particles were deleted (evaporated or ejected) mid-interval: hand the held
@@ -439,6 +446,7 @@ class CoupledRun:
             "runner": {"k": self.k, "frame_index": self.frame_index, "book": self.book.as_dict(),
                        "keyhole": self.keyhole, "exchanges": self.exchanges, "pvd": self.pvd,
                        "particles_initial": self.n_initial, "wall_s": self.wall_s(), "z0": self.z0,
+                       "recoil_unconverged": self.recoil.unconverged if self.recoil else 0,
                        "evaporated": ([ph.evaporated_mass, ph.evaporated_energy, ph.evaporated_count]
                                       if ph else [0.0, 0.0, 0])
                        + ([self.ejection.ejected_mass, self.ejection.ejected_energy, self.ejection.ejected_count]

@@ -35,18 +35,17 @@ def test_recoil_pushes_the_top_layer_down_with_p_s_times_area(mode):
     top = p.x[:, 2] > 5 * DX
     inner = top & (p.x[:, 0] > 2 * DX) & (p.x[:, 0] < 6 * DX) & (p.x[:, 1] > 2 * DX) & (p.x[:, 1] < 6 * DX)
     excess = 0.01 * thermo[0, H_V]
-    h_start = p.h.copy()
     p.h[top] = thermo[0, H_EV0] + excess
     p.phase[:] = 1
     sim.refresh_masks()
     term = RecoilPressure([mat], thermo, 101325.0, mode=mode)
-    term._resize(p.n)
-    term._h_prev[:] = h_start  # the step started below the evaporation range
     sim.dt = 1e-7
+    # eq. 4: the excess enthalpy over the step; rate form: the same power flowing in now
+    dh = np.where(top, excess / sim.dt, 0.0)
     a = np.zeros((p.n, 3))
-    term.add_rates(sim, a, None)
+    term.add_rates(sim, a, dh)
     area = DX ** 2
-    q = excess * p.m[inner] / sim.dt  # eq. 4 and the increment form agree here
+    q = excess * p.m[inner] / sim.dt  # eq. 4 and the rate form agree here
     _, p_ref, conv = surface_state(q, np.full(q.shape, area), mat, 101325.0)
     assert conv.all()
     np.testing.assert_allclose(term.p_recoil[inner], p_ref, rtol=1e-9)
@@ -64,5 +63,25 @@ def test_no_recoil_below_the_evaporation_range():
     sim.refresh_masks()
     sim.dt = 1e-7
     a = np.zeros((sim.particles.n, 3))
-    term.add_rates(sim, a, None)
+    term.add_rates(sim, a, np.full(sim.particles.n, 1e12))
     assert not a.any() and not term.p_recoil.any()
+
+
+def test_rate_form_does_not_depend_on_the_step_length():
+    sim = _pool("increment")
+    p = sim.particles
+    mat = load_material("iron")
+    thermo = thermo_params_table([mat])
+    top = p.x[:, 2] > 5 * DX
+    p.h[top] = thermo[0, H_EV0] + 0.3 * thermo[0, H_V]
+    p.phase[:] = 1
+    sim.refresh_masks()
+    term = RecoilPressure([mat], thermo)
+    dh = np.where(top, 5e10, 0.0)
+    out = []
+    for dt in (1e-9, 3e-8, 1e-6):
+        sim.dt = dt
+        a = np.zeros((p.n, 3))
+        term.add_rates(sim, a, dh)
+        out.append(a.copy())
+    assert np.array_equal(out[0], out[1]) and np.array_equal(out[1], out[2]) and out[0].any()
