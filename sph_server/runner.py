@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from sph_server import particles as P
 from sph_server.heat_sources import deposit, triangle_centroids_areas
@@ -109,6 +110,29 @@ class EnergyBook:
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
+
+
+@njit(cache=True)
+def _visible_from_above(x, idx, nbr_start, nbr_idx, r_xy, dz, out):
+    """out[k] = no neighbour of particle idx[k] lies within r_xy horizontally and more than dz
+    above it (x : (n, dim) m, vertical = last axis; CSR neighbour list)."""
+    dim = x.shape[1]
+    r2 = r_xy * r_xy
+    for k in range(idx.shape[0]):
+        i = idx[k]
+        seen = True
+        for q in range(nbr_start[i], nbr_start[i + 1]):
+            j = nbr_idx[q]
+            if x[j, dim - 1] - x[i, dim - 1] <= dz:
+                continue
+            h2 = 0.0
+            for d in range(dim - 1):
+                dd = x[j, d] - x[i, d]
+                h2 += dd * dd
+            if h2 < r2:
+                seen = False
+                break
+        out[k] = seen
 
 
 def _choose_threads(n: int) -> None:
@@ -279,6 +303,12 @@ class CoupledRun:
                                     math.radians(self.cfg.cone_angle_deg), cand)
         idx = np.flatnonzero(is_surf)
         if self.cfg.reconstruction == "delaunay":
+            # the paper's mesh is a height field z(x, y): a "surface" particle with matter right
+            # above it (a melt particle caught in a gap of the solid lattice, which the cone test
+            # calls surface) cannot be seen from above and would make a spike down to it
+            keep = np.zeros(idx.size, dtype=np.bool_)
+            _visible_from_above(p.x, idx, sim.nbr_start, sim.nbr_idx, 0.75 * sim.dx, 0.5 * sim.dx, keep)
+            idx = idx[keep]
             if idx.size < 3:
                 return np.zeros((0, 3, 3)), np.zeros(0), int(idx.size)
             tri, tri_T = reconstruct_delaunay(p.x[idx], p.T[idx])

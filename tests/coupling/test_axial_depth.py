@@ -40,3 +40,17 @@ def test_no_hit_gives_zero_and_empty_mesh():
     assert axial_depth(np.zeros((0, 3, 3)), 0.0, (0.0, 0.0), 1e-5) == 0.0
     tri = _crater(1e-4) + np.array([5e-3, 0.0, 0.0])
     assert axial_depth(tri, 0.0, (0.0, 0.0), 1e-5) == 0.0
+
+
+def test_runner_height_field_drops_particles_with_matter_above():
+    from sph_server.runner import _visible_from_above
+
+    dx = 1.0
+    # a column of 3 particles and a lone one beside it; the lone one and the column's top are
+    # visible, the two below the top are not
+    x = np.array([[0, 0, 0], [0, 0, 1], [0, 0, 2], [3, 0, 0.0]])
+    start = np.array([0, 2, 4, 6, 6], dtype=np.int64)
+    nbr = np.array([1, 2, 0, 2, 0, 1], dtype=np.int32)
+    out = np.zeros(4, dtype=np.bool_)
+    _visible_from_above(x, np.arange(4), start, nbr, 0.5 * dx, 0.5 * dx, out)
+    assert out.tolist() == [False, False, True, True]
