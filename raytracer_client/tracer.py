@@ -297,7 +297,7 @@ class _EmbreeEngine:
         return res["primID"], res["u"].astype(np.float64), res["v"].astype(np.float64)
 
     def close(self):
-        pass
+        """Nothing to release: the engine holds no resource beyond its arrays."""
 
 
 class _NumpyEngine:
@@ -344,7 +344,7 @@ class _NumpyEngine:
         return prim, u_out, v_out
 
     def close(self):
-        pass
+        """Nothing to release: the engine holds no resource beyond its arrays."""
 
 
 # ---------------------------------------------------------------------------------------------
