@@ -319,6 +319,11 @@ class CouplingConfig:
     min_reach_dx : float — heat-source reach is max(2 r_s, min_reach_dx · dx). Default 1.0.
     surface_z : float, m — the original surface, from which depth is measured; default the
         top of the particle boxes.
+    source_follow : "beam" (default) or "none" — what a heat source does when the particles
+        in its reach are gone within an interval (evaporated or flowed away): "beam" moves it
+        along the beam direction to the first matter below (the rays that were absorbed there
+        go on to the new surface, ``sph_server.heat_sources.follow_beam``); "none" is the
+        paper's rule (the source stays at the old centroid, its power is booked as lost).
     """
 
     exchange_interval_s: float = 1e-4
@@ -328,8 +333,11 @@ class CouplingConfig:
     intensity_threshold: float = 100.0
     min_reach_dx: float = 1.0
     surface_z: float | None = None
+    source_follow: str = "beam"
 
     def validate(self, err):
+        if self.source_follow not in ("beam", "none"):
+            err("source_follow", f"must be 'beam' or 'none', got {self.source_follow!r}")
         if not (self.exchange_interval_s > 0 and math.isfinite(self.exchange_interval_s)):
             err("exchange_interval_s", f"must be > 0 s, got {self.exchange_interval_s}")
         if not 0 < self.cone_angle_deg < 180:
