@@ -29,6 +29,20 @@ Booking, never silent loss
 
 The distance test is strict (``<``, as the paper's "less than 2 r_s").
 
+Following the beam (this project's addition, ``follow=``)
+----------------------------------------------------------
+The paper fixes the sources for a whole exchange interval. When the matter in a source's
+reach is gone before the interval ends (evaporated, or pushed aside by the recoil pressure),
+the paper's source heats nobody, while in the weld the rays absorbed there go on along
+their path to the new surface behind it. With ``follow = d`` (unit beam direction) a kept
+source with no receiver in reach is moved along d to the first matter in its path: among
+the receivers whose distance from the line ``c_s + s d`` is below ``reach_s`` and that lie
+downstream (``s > 0``), the nearest one fixes ``s*``; the source then deposits, by eqs.
+9–10 and the same reach, around ``c_s + s* d`` — so it always touches that particle. A
+source with no matter downstream (the beam went through the plate) stays lost. The rays'
+own direction after reflections is not known to the SPH side; the beam axis is the
+approximation (exact for the first hit of a vertical beam on the keyhole floor).
+
 In 2D scenes (x in the (x, z) plane, mass per unit depth) the caller maps the extruded
 strip to the plane and converts watts to watts per metre of depth before calling; this
 module only needs centroids in the same dimension as the particles.
@@ -36,6 +50,7 @@ module only needs centroids in the same dimension as the particles.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -58,6 +73,9 @@ class DepositResult(NamedTuple):
     n_kept: int               #: triangles at or above the threshold with A_s > 0
     n_skipped: int            #: triangles below the threshold or of zero area
     n_unreached: int          #: kept triangles that found no receiver (their power is lost_W)
+    n_followed: int = 0       #: sources moved along ``follow`` to the first matter downstream
+    followed_W: float = 0.0   #: Σ I_s A_s of those sources (deposited, part of deposited_W)
+    follow_distance_m: float = 0.0  #: largest distance a source moved along ``follow``
 
 
 def triangle_centroids_areas(triangles):
@@ -112,8 +130,46 @@ def accumulate_sources(pair_src, pair_dst, power_s, m, rho, out_zeta, out_q):
         out_q[j] += power_s[s] / (rho[j] * out_zeta[s])
 
 
+def _lateral_basis(d):
+    """Orthonormal rows spanning the plane (line in 2D) normal to the unit vector d."""
+    if d.shape[0] == 2:
+        return np.array([[-d[1], d[0]]])
+    e = np.zeros(3)
+    e[np.argmin(np.abs(d))] = 1.0
+    u = np.cross(d, e)
+    u /= np.linalg.norm(u)
+    return np.array([u, np.cross(d, u)])
+
+
+def _follow(centres, reach, d, x_recv):
+    """First matter along d for each centre: (index into x_recv or -1, distance s* ≥ 0).
+
+    A receiver j is in the path of centre c when its distance from the line c + s d is
+    below the reach and s = (x_j − c)·d > 0; the one with the smallest s is hit first.
+    """
+    U = _lateral_basis(d)
+    lat = x_recv @ U.T
+    along = x_recv @ d
+    hit = np.full(centres.shape[0], -1, dtype=np.int64)
+    dist = np.zeros(centres.shape[0])
+    if x_recv.shape[0] == 0:
+        return hit, dist
+    lists = cKDTree(lat).query_ball_point(centres @ U.T, reach, return_sorted=False)
+    a_c = centres @ d
+    for k, lst in enumerate(lists):
+        if not lst:
+            continue
+        cand = np.asarray(lst, dtype=np.int64)
+        s = along[cand] - a_c[k]
+        ok = s > 0.0
+        if ok.any():
+            i = np.argmin(np.where(ok, s, np.inf))
+            hit[k], dist[k] = cand[i], s[i]
+    return hit, dist
+
+
 def deposit(centroids, areas, intensity, x, m, rho, can_receive, out_q, *,
-            threshold=DEFAULT_THRESHOLD_W_M2, min_reach=0.0):
+            threshold=DEFAULT_THRESHOLD_W_M2, min_reach=0.0, follow=None):
     """Turn per-triangle absorbed intensity into W/kg per particle (eqs. 8–10 of [Hu16]).
 
     Parameters
@@ -133,6 +189,9 @@ def deposit(centroids, areas, intensity, x, m, rho, can_receive, out_q, *,
         Triangles with I_s < threshold are skipped (default 100 W/m²).
     min_reach : float, m
         Lower bound of the reach radius (module docstring); 0 = the paper's 2 r_s.
+    follow : (dim,) float64 or None
+        Beam direction: a source with no receiver in reach moves along it to the first
+        matter downstream (module docstring). None = the paper's rule (it is lost).
 
     Returns
     -------
@@ -168,6 +227,12 @@ def deposit(centroids, areas, intensity, x, m, rho, can_receive, out_q, *,
         raise ValueError(f"threshold must be a finite intensity >= 0 W/m², got {threshold}")
     if not (np.isfinite(min_reach) and min_reach >= 0):
         raise ValueError(f"min_reach must be a finite length >= 0 m, got {min_reach}")
+    if follow is not None:
+        follow = np.asarray(follow, dtype=np.float64)
+        norm = float(np.linalg.norm(follow)) if follow.shape == (x.shape[1],) else 0.0
+        if not (math.isfinite(norm) and norm > 0):
+            raise ValueError(f"follow must be a finite nonzero ({x.shape[1]},) direction, got {follow}")
+        follow = follow / norm
     recv = np.flatnonzero(can_receive)
     if not (np.all(m[recv] > 0) and np.all(rho[recv] > 0)
             and np.all(np.isfinite(m[recv])) and np.all(np.isfinite(rho[recv]))):
@@ -181,6 +246,16 @@ def deposit(centroids, areas, intensity, x, m, rho, can_receive, out_q, *,
     reach = np.nextafter(reach, 0.0)  # cKDTree tests <=; the paper says "less than"
 
     if recv.size and src.size:
+        # only particles within the sources' box take part (the trees stay small); along a
+        # follow direction the box is open, the first matter may lie anywhere downstream
+        r_max = float(reach.max())
+        lo = centroids[src].min(axis=0) - r_max
+        hi = centroids[src].max(axis=0) + r_max
+        if follow is not None:
+            open_ax = np.abs(follow) > 1e-12
+            lo[open_ax], hi[open_ax] = -np.inf, np.inf
+        recv = recv[np.all((x[recv] > lo) & (x[recv] < hi), axis=1)]
+    if recv.size and src.size:
         lists = cKDTree(x[recv]).query_ball_point(centroids[src], reach, return_sorted=False)
         counts = np.fromiter((len(lst) for lst in lists), dtype=np.int64, count=src.size)
         dst = recv[np.concatenate([np.asarray(lst, dtype=np.int64) for lst in lists])]
@@ -188,10 +263,27 @@ def deposit(centroids, areas, intensity, x, m, rho, can_receive, out_q, *,
         counts = np.zeros(src.size, dtype=np.int64)
         dst = np.zeros(0, dtype=np.int64)
     pair_src = np.repeat(np.arange(src.size, dtype=np.int64), counts)
+    reached = counts > 0
+    followed = np.zeros(src.size, dtype=np.bool_)
+    max_dist = 0.0
+    if follow is not None and recv.size and not reached.all():
+        lone = np.flatnonzero(~reached)
+        hit, dist = _follow(centroids[src[lone]], reach[lone], follow, x[recv])
+        ok = hit >= 0
+        if ok.any():
+            lone, dist = lone[ok], dist[ok]
+            moved = centroids[src[lone]] + dist[:, None] * follow
+            more = cKDTree(x[recv]).query_ball_point(moved, reach[lone], return_sorted=False)
+            n_more = np.fromiter((len(lst) for lst in more), dtype=np.int64, count=lone.size)
+            pair_src = np.concatenate([pair_src, np.repeat(lone, n_more)])
+            dst = np.concatenate([dst, recv[np.concatenate([np.asarray(lst, dtype=np.int64)
+                                                            for lst in more])]])
+            followed[lone] = n_more > 0
+            reached |= followed
+            max_dist = float(dist.max())
     zeta = np.empty(src.size)
     accumulate_sources(pair_src, dst.astype(np.int64), power[src], m, rho, zeta, out_q)
 
-    reached = counts > 0
     return DepositResult(
         deposited_W=float(np.dot(m, out_q)),
         lost_W=float(power[src[~reached]].sum()),
@@ -199,4 +291,7 @@ def deposit(centroids, areas, intensity, x, m, rho, can_receive, out_q, *,
         n_kept=int(src.size),
         n_skipped=int(n_tri - src.size),
         n_unreached=int(np.count_nonzero(~reached)),
+        n_followed=int(np.count_nonzero(followed)),
+        followed_W=float(power[src[followed]].sum()),
+        follow_distance_m=max_dist,
     )

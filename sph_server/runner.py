@@ -352,7 +352,8 @@ class CoupledRun:
                 p = sim.particles
                 can = (p.kind != P.KIND_WALL) & (p.heat_bc == P.HEAT_FREE)
                 dep = deposit(cent, areas, res.intensity.astype(np.float64), p.x, p.m, p.rho, can, q,
-                              threshold=cfg.intensity_threshold, min_reach=cfg.min_reach_dx * sim.dx)
+                              threshold=cfg.intensity_threshold, min_reach=cfg.min_reach_dx * sim.dx,
+                              follow=self._follow_dir())
                 b = self.book
                 b.laser_J += self.laser.power_W * dt_ex
                 b.absorbed_J += res.absorbed_W * dt_ex
@@ -364,7 +365,8 @@ class CoupledRun:
                 self._sources = (cent, areas, res.intensity.astype(np.float64))
                 rec.update({"triangles": int(len(tri)), "surface_particles": n_surf,
                             "incident_W": res.incident_W, "absorbed_W": res.absorbed_W,
-                            "deposited_W": dep.deposited_W, "trace_s": res.trace_s,
+                            "deposited_W": dep.deposited_W, "followed_W": dep.followed_W,
+                            "trace_s": res.trace_s,
                             "exchange_wait_s": res.wait_s})
             sim.set_heat_source(q)
             steps0 = sim.stats.steps
@@ -398,6 +400,7 @@ class CoupledRun:
 
     def _advance(self, t_next):
         sim = self.sim
+        builds = sim.stats.neighbour_builds
         while sim.t < t_next:
             dt = sim.step(t_limit=t_next)
             p = sim.particles
@@ -413,8 +416,10 @@ class CoupledRun:
                 self.phase(sim)
             if self.ejection is not None:
                 self.ejection(sim)
-            if p.n != n_before and self._sources is not None:
+            if self._sources is not None and (p.n != n_before or (
+                    self.cfg.source_follow == "beam" and sim.stats.neighbour_builds != builds)):
                 self._redeposit()
+            builds = sim.stats.neighbour_builds
             if self.recoil is not None:
                 self.recoil.after_step(sim)
 
@@ -437,17 +442,31 @@ class CoupledRun:
         (self.out / "surfaces" / f"surface_{self.k:04d}_final.stl").write_bytes(encode_stl(tri))
         self.keyhole.append({**self._measure(tri, self.beam_at(t), t), "final": True})
 
+    def _follow_dir(self):
+        """The beam direction for ``coupling.source_follow = "beam"``, else None."""
+        if self.cfg.source_follow != "beam":
+            return None
+        d = np.zeros(self.sim.dim)
+        d[-1] = -1.0  # the beam points along -e_{dim-1} (runner.beam_at)
+        return d
+
     def _redeposit(self):
-        """Particles were deleted (evaporated or ejected) mid-interval: hand the held
-        intensities to the particles now in reach, so the interval's sources still carry
-        Σ I_s A_s (eqs. 8–10) instead of losing the deleted particles' share."""
+        """Hand the interval's sources to the particles now in reach (eqs. 8–10 again).
+
+        Called when particles were deleted (evaporated or ejected), so the sources still carry
+        Σ I_s A_s instead of losing the deleted particles' share, and — with
+        ``coupling.source_follow = "beam"`` — at every neighbour rebuild (the particles have
+        moved by up to skin/2 since the last one): the sources stay where the ray tracer put
+        them and heat the matter that is there now, following the beam to the first matter
+        below when the recoil has pushed the old surface away."""
         sim, cfg = self.sim, self.cfg
         p = sim.particles
         cent, areas, intensity = self._sources
         q = np.zeros(p.n)
         can = (p.kind != P.KIND_WALL) & (p.heat_bc == P.HEAT_FREE)
         deposit(cent, areas, intensity, p.x, p.m, p.rho, can, q,
-                threshold=cfg.intensity_threshold, min_reach=cfg.min_reach_dx * sim.dx)
+                threshold=cfg.intensity_threshold, min_reach=cfg.min_reach_dx * sim.dx,
+                follow=self._follow_dir())
         sim.set_heat_source(q)
 
     def wall_s(self) -> float:

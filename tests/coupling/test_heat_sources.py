@@ -166,3 +166,91 @@ def test_marching_cubes_mesh_needs_min_reach():
     assert res.deposited_W == pytest.approx(1e9 * area.sum(), rel=1e-12)
     assert area.sum() == pytest.approx((10 * dx) ** 2, rel=1e-3)   # measured +5.8e-5
     assert np.all(q[x[:, 2] < 4 * dx] == 0.0)      # only the top layers are heated
+
+
+# ---------------------------------------------------------------------------------------------
+# follow: a source whose receivers are gone moves along the beam to the first matter
+
+def _lattice(nx, nz, dx, z_top):
+    g = (np.arange(nx) - (nx - 1) / 2) * dx
+    zs = z_top - np.arange(nz) * dx
+    X, Y, Z = np.meshgrid(g, g, zs, indexing="ij")
+    return np.column_stack([X.ravel(), Y.ravel(), Z.ravel()])
+
+
+@pytest.mark.parametrize("gap_layers", [1, 3])
+def test_follow_lands_on_the_first_layer_below(gap_layers):
+    """Sources on a plane whose top layers were removed land on the first remaining layer,
+    exactly gap_layers·dx below; the brute-force answer is the topmost particles in the
+    cylinder of each source."""
+    dx = 1e-5
+    x = _lattice(11, 6, dx, 0.0)
+    keep = x[:, 2] < -(gap_layers - 0.5) * dx  # the top gap_layers layers are gone
+    x = x[keep]
+    n = len(x)
+    m, rho = np.full(n, 1e-12), np.full(n, 7000.0)
+    rng = np.random.default_rng(5)
+    cen = np.column_stack([rng.uniform(-3 * dx, 3 * dx, (40, 2)), np.zeros(40)])
+    area = np.full(40, np.pi * (0.45 * dx) ** 2)  # reach 2 r_s = 0.9 dx
+    inten = rng.uniform(1e8, 2e8, 40)
+    recv = np.ones(n, dtype=bool)
+    q_none = np.zeros(n)
+    r0 = deposit(cen, area, inten, x, m, rho, recv, q_none)
+    assert r0.n_unreached == 40 and r0.deposited_W == 0.0  # the paper's rule: all lost
+    q = np.zeros(n)
+    r = deposit(cen, area, inten, x, m, rho, recv, q, follow=np.array([0.0, 0.0, -1.0]))
+    total = float(np.sum(inten * area))
+    assert r.n_followed == 40 and r.n_unreached == 0 and r.lost_W == 0.0
+    assert abs(r.deposited_W - total) <= 1e-12 * total and abs(r.followed_W - total) <= 1e-12 * total
+    z_first = -gap_layers * dx
+    assert r.follow_distance_m == pytest.approx(gap_layers * dx, rel=1e-9)
+    # every receiver is in the first remaining layer (reach 0.9 dx < one layer spacing)
+    got = q > 0
+    assert np.allclose(x[got, 2], z_first)
+    # brute force: per source, the particles within 0.9 dx of (c_x, c_y, z_first)
+    expect = np.zeros(n, dtype=bool)
+    for c in cen:
+        expect |= np.linalg.norm(x - [c[0], c[1], z_first], axis=1) < 0.9 * dx
+    np.testing.assert_array_equal(got, expect)
+
+
+def test_follow_ignores_matter_upstream_and_outside_the_path():
+    """A particle above the source (upstream) or beside its path is never hit; with no
+    matter downstream the power is booked lost."""
+    dx = 1e-5
+    x = np.array([[0.0, 0.0, 5 * dx],       # upstream, on the axis
+                  [3 * dx, 0.0, -2 * dx]])  # downstream but 3 dx off the axis
+    m, rho, recv = np.full(2, 1e-12), np.full(2, 7000.0), np.ones(2, dtype=bool)
+    q = np.zeros(2)
+    r = deposit(np.zeros((1, 3)), np.array([np.pi * (0.5 * dx) ** 2]), np.array([1e9]),
+                x, m, rho, recv, q, follow=np.array([0.0, 0.0, -2.0]))
+    assert r.n_followed == 0 and r.n_unreached == 1 and r.deposited_W == 0.0
+    assert r.lost_W == pytest.approx(1e9 * np.pi * (0.5 * dx) ** 2, rel=1e-12)
+
+
+def test_follow_in_2d_and_bad_direction():
+    dx = 1e-5
+    x = np.array([[0.0, -4 * dx], [0.2 * dx, -7 * dx], [5 * dx, -1 * dx]])
+    m, rho, recv = np.full(3, 1e-12), np.full(3, 7000.0), np.ones(3, dtype=bool)
+    q = np.zeros(3)
+    r = deposit(np.zeros((1, 2)), np.array([(0.5 * dx) ** 2 * np.pi]), np.array([1e9]),
+                x, m, rho, recv, q, follow=np.array([0.0, -1.0]))
+    assert r.n_followed == 1 and q[0] > 0 and q[1] == 0 and q[2] == 0
+    assert r.follow_distance_m == pytest.approx(4 * dx)
+    for bad in (np.array([0.0, 0.0]), np.array([np.nan, -1.0]), np.array([0.0, 0.0, -1.0])):
+        with pytest.raises(ValueError, match="follow"):
+            deposit(np.zeros((1, 2)), np.array([1e-10]), np.array([1e9]), x, m, rho, recv, q,
+                    follow=bad)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_follow_keeps_the_power_book(seed):
+    """Random case: deposited + lost = kept power with follow as without."""
+    x, m, rho, recv, cen, area, inten = random_case(seed)
+    q = np.zeros(len(x))
+    res = deposit(cen, area, inten, x, m, rho, recv, q, follow=np.array([0.0, 0.0, -1.0]))
+    kept = (inten >= 100.0) & (area > 0)
+    p_kept = np.sum(inten[kept] * area[kept])
+    assert abs(np.dot(m, q) + res.lost_W - p_kept) <= 1e-9 * p_kept
+    assert res.n_followed > 0
+    assert np.all(q[~recv] == 0.0)

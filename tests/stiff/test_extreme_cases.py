@@ -231,10 +231,12 @@ DX_EVAP = 20e-6
 
 @pytest.fixture(scope="module")
 def evaporating_run(tmp_path_factory):
-    """20 kW on a 0.1 mm spot over a 3-layer plate for 2 µs (two exchanges): particles at
-    the centre evaporate in the second interval."""
+    """20 kW on a 0.1 mm spot over a 3-layer plate for 4 µs (four exchanges): particles at
+    the centre are thrown out by the recoil and evaporate, the sources follow the beam to the
+    matter below (default ``coupling.source_follow = "beam"``; with the paper's fixed
+    per-particle sources the first particle evaporates already after 2 µs)."""
     return coupled(tmp_path_factory.mktemp("evap"), power=20000.0, spot=1e-4, dx=DX_EVAP,
-                   end=2e-6, interval=1e-6)
+                   end=4e-6, interval=1e-6)
 
 
 def _check_evaporating(s):
@@ -254,11 +256,26 @@ def test_thin_plate_under_20kW_evaporates_and_keeps_the_book(evaporating_run):
     _check_evaporating(s)
 
 
+def test_paper_fixed_sources_evaporate_the_centre_in_two_exchanges(tmp_path):
+    """``coupling.source_follow = "none"`` (the paper's per-particle sources): the heated
+    centre particles keep their source wherever the recoil throws them and evaporate within
+    2 µs; the book closes as with following sources."""
+    doc = plate_doc(power=20000.0, spot=1e-4, dx=DX_EVAP, end=2e-6, interval=1e-6)
+    doc["coupling"]["source_follow"] = "none"
+    scene = scene_from_dict(doc, str(tmp_path / "stiff.toml"))
+    s, run, _ = run_direct(scene, tmp_path)
+    assert_finite_results(tmp_path, run)
+    _check_evaporating(s)
+    assert all(e["followed_W"] == 0.0 for e in s["exchange_log"])
+
+
 def test_absorbed_power_is_deposited_or_booked_when_particles_evaporate(evaporating_run):
     s, _, _ = evaporating_run
     assert s["particles_evaporated"] > 0
     e = s["energy"]
     assert e["deposited_J"] + e["source_lost_J"] == pytest.approx(e["absorbed_J"], rel=1e-6)
+    # the sources followed the beam once the centre was gone
+    assert sum(x["followed_W"] for x in s["exchange_log"]) > 0
 
 
 @pytest.mark.slow
