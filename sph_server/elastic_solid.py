@@ -1,4 +1,4 @@
-"""Thermo-elastic solid SPH (Gray, Monaghan & Swift 2001) with a standalone integrator.
+"""Thermo-elastic solid SPH (Gray, Monaghan & Swift 2001): kernels, and a standalone integrator.
 
 State per particle: position x, velocity v, density rho, deviatoric stress S (dim x dim,
 symmetric, traceless) and temperature T.  With ``V_j = m_j / rho_j``,
@@ -14,11 +14,12 @@ symmetric, traceless) and temperature T.  With ``V_j = m_j / rho_j``,
   ``dS/dt = 2 mu (e - tr(e)/dim I) + S Omega^T + Omega S``;
 * pressure from a linear equation of state whose reference density carries the
   thermal strain (this module's choice for alpha (T - T_ref)):
-  ``p = c^2 (rho - rho_ref(T))``, ``rho_ref = rho0 / (1 + alpha_lin (T - T_ref))^dim``,
-  ``c^2 = K / rho0`` — so a free body at uniform T relaxes to p = 0 at exactly
-  ``L = L0 (1 + alpha_lin (T - T_ref))`` in every direction, and a constrained one feels
-  the isotropic thermal stress ``-dim K alpha_lin (T - T_ref)`` to first order
-  (= -3 K alpha dT in 3D [Timoshenko, eq. for thermal stress]);
+  ``p = c^2 (rho - rho_ref(T))``, ``rho_ref = rho_free / (1 + alpha_lin (T - T_free))^dim``,
+  ``c^2 = K / rho_s`` with ``(rho_free, T_free)`` the particle's stress-free state — so a
+  free body at uniform T relaxes to p = 0 at exactly ``L = L0 (1 + alpha_lin (T - T_free))``
+  in every direction, and a constrained one feels the isotropic thermal stress
+  ``-dim K alpha_lin (T - T_free)`` to first order (= -3 K alpha dT in 3D
+  [Timoshenko, eq. for thermal stress]);
 * momentum [GMS01, eq. (3.1)] with ``sigma = -p I + S``, artificial viscosity Pi_ij
   [Monaghan92, eq. (4.1)] and the artificial stress against the tensile instability
   [GMS01, eqs. (4.1)-(4.4); Monaghan00]:
@@ -32,14 +33,38 @@ Moduli from E and nu: 3D ``K = E/(3(1 - 2 nu))``; 2D is **plane stress** (a thin
 the usual model of a 2D section that is free to expand out of plane):
 ``K = E/(2(1 - nu))``, so the in-plane Young's modulus is E and free thermal expansion is
 alpha dT; ``mu = E/(2(1 + nu))`` in both.  Longitudinal waves in a thin bar travel at
-``sqrt(E/rho)``, which the tests check.
+``sqrt(E/rho)``, which the tests check; the fastest (P) wave at
+``c_p = sqrt((K + 2 mu (1 - 1/dim))/rho)`` (``K + 4/3 mu`` in 3D) sets the time step.
 
-Why standalone: the core's ``Simulation`` moves only liquid particles (its ``mobile``
-mask is kind 0 and phase liquid) and evolves no per-term state, so solid particles there
-are fixed and only conduct.  :class:`ElasticSolid` integrates the solid on its own with
-the core's kernels and neighbour list (velocity Verlet with a predicted rate evaluation,
-as ``sph_server.integrator``).  Coupling it into ``Simulation`` needs a hook for extra
-state (S) and a mobile mask that includes solids (reported with the work).
+Two users of the kernels:
+
+* ``sph_server.simulation.Simulation`` with ``[physics] solid = "elastic"`` —
+  :func:`solid_rates` gives the rates of its solid particles (kind 0, phase solid) inside
+  the melt run: the solid is the melt's wall and moves.  Neighbours of a solid particle
+  ``i`` are of three sorts:
+
+  - another solid ``j``: the pair terms above;
+  - a liquid ``j``: the melt sees solid particles as moving Adami walls
+    (``sph_server.boundary``: extrapolated pressure p~_i, density rho~_i, viscous velocity
+    v~_i), and the solid takes the exact reaction of that wall force, so that fluid-solid
+    momentum is conserved pair by pair (the fluid-structure coupling of [Zhang21, sect.
+    2.3]: ``dv_i/dt += -sum_j m_j (p_j/rho_j^2 + p~_i/rho~_i^2 + Pi_ij) grad_i W_ij
+    + sum_j m_j (mu_j + rho~_i nu) F r^2/(rho_j rho~_i (r^2 + eta^2)) (v~_i - v_j)``,
+    with the melt's c0, alpha and nu — the same numbers ``sph_server.wcsph`` uses for the
+    wall's force on the liquid);
+  - a fixed particle ``j`` (a wall, kind 2): a mirror of ``i`` held at ``v_j`` — it
+    carries ``sigma_i``, ``rho_i``, ``R_i`` (zero normal gradient of stress, as Adami's
+    extrapolation is for pressure) and mass ``rho_i V_j``; its velocity enters L, so a
+    solid pressed into a wall is compressed and pushed back (a clamp).
+
+  A liquid ``j`` takes no part in L (the solid deforms with its own particles; the
+  correction M^-1 accounts for the missing ones).  A particle that melts leaves the solid
+  with S = 0 and continues as fluid (Tait pressure, ``sph_server.wcsph``); one that
+  solidifies starts stress free at its current density and temperature
+  (:func:`update_solid_state`).
+* :class:`ElasticSolid`, a standalone integrator (velocity Verlet with a predicted rate
+  evaluation, as ``sph_server.integrator``) for a solid alone with clamped particles,
+  kept as the reference that the in-simulation solid is compared against in the tests.
 
 References
 ----------
@@ -48,6 +73,9 @@ References
 [Monaghan00] J.J. Monaghan, J. Comput. Phys. 159 (2000) 290.
 [Monaghan92] J.J. Monaghan, Annu. Rev. Astron. Astrophys. 30 (1992) 543.
 [BonetLok99] J. Bonet, T.-S.L. Lok, Comput. Methods Appl. Mech. Engrg. 180 (1999) 97.
+[Zhang21] C. Zhang, M. Rezavand, X. Hu, J. Comput. Phys. 429 (2021) 110028 (SPHinXsys
+    fluid-structure interaction: the solid is a moving wall for the fluid and takes the
+    reaction of the fluid's pressure and viscous forces).
 """
 
 from __future__ import annotations
@@ -75,18 +103,24 @@ def elastic_moduli(E, nu, dim):
 
 
 @njit(cache=True, parallel=True)
-def elastic_stress(rho, S, T, rho0, c2, alpha_lin, T_ref, eps_as, out_p, out_sig, out_R):
-    """Pressure, total stress and artificial stress of every particle.
+def elastic_stress(rho, S, T, active, rho_free, T_free, c2, alpha_lin, eps_as,
+                   out_p, out_sig, out_R):
+    """Pressure, total stress and artificial stress of every active particle.
 
     rho : (n,) float64 kg/m^3;  S : (n, dim, dim) float64 Pa;  T : (n,) float64 K.
-    rho0 : kg/m^3;  c2 : m^2/s^2 (K/rho0);  alpha_lin : 1/K;  T_ref : K;  eps_as : -.
+    active : (n,) int8 — rows to compute (the others are left untouched).
+    rho_free : (n,) float64 kg/m^3, T_free : (n,) float64 K — stress-free state:
+    ``rho_ref(T) = rho_free / (1 + alpha_lin (T - T_free))^dim``.
+    c2 : m^2/s^2 (K/rho_s);  alpha_lin : 1/K;  eps_as : -.
     out_p : (n,) Pa;  out_sig : (n, dim, dim) Pa (-p I + S);
     out_R : (n, dim, dim) Pa m^6/kg^2 — artificial stress R_i (GMS01 eqs. 4.1-4.3).
     """
     n = rho.shape[0]
     dim = S.shape[1]
     for i in prange(n):
-        rho_ref = rho0 / (1.0 + alpha_lin * (T[i] - T_ref)) ** dim
+        if not active[i]:
+            continue
+        rho_ref = rho_free[i] / (1.0 + alpha_lin * (T[i] - T_free[i])) ** dim
         p = c2 * (rho[i] - rho_ref)
         out_p[i] = p
         sig = np.empty((dim, dim))
@@ -108,6 +142,37 @@ def elastic_stress(rho, S, T, rho0, c2, alpha_lin, T_ref, eps_as, out_p, out_sig
                 for a in range(dim):
                     for b in range(dim):
                         out_R[i, a, b] += rk * vecs[a, k] * vecs[b, k]
+
+
+@njit(cache=True)
+def update_solid_state(kind, phase, rho, T, out_solid, rho_free, T_free, S):
+    """Solid mask and stress-free state after the phases changed; returns the solid count.
+
+    kind, phase : (n,) int8 — a solid is kind 0 with phase 0 (walls, kind 2, are not).
+    rho : (n,) float64 kg/m^3;  T : (n,) float64 K.
+    out_solid : (n,) int8 — written: 1 for solid particles.
+    rho_free, T_free : (n,) float64 — a solid row with ``rho_free == 0`` has just become
+        solid (start or solidification): it is set stress free at its current rho and T.
+        A non-solid row gets ``rho_free = 0`` (the marker) and ``S = 0``: a particle that
+        melts leaves the solid without stress.
+    S : (n, dim, dim) float64 Pa — deviatoric stress, zeroed on non-solid rows.
+    """
+    count = 0
+    dim = S.shape[1]
+    for i in range(kind.shape[0]):
+        if kind[i] == 0 and phase[i] == 0:
+            out_solid[i] = 1
+            count += 1
+            if rho_free[i] == 0.0:
+                rho_free[i] = rho[i]
+                T_free[i] = T[i]
+        else:
+            out_solid[i] = 0
+            rho_free[i] = 0.0
+            for a in range(dim):
+                for b in range(dim):
+                    S[i, a, b] = 0.0
+    return count
 
 
 @njit(cache=True, parallel=True)
@@ -198,6 +263,128 @@ def elastic_rates(x, v, m, rho, S, sig, R, fixed, nbr_start, nbr_idx, h, kernel,
         out_drho[i] = -rho[i] * tr
 
 
+@njit(cache=True, parallel=True)
+def solid_rates(x, v, m, rho, S, sig, R, solid, mobile, rho_eff, p_wall, v_visc,
+                nbr_start, nbr_idx, h, kernel, sigma, shear_mod, c_solid, alpha_solid,
+                n_as, w_dp, c0, alpha_fluid, nu, gravity, out_a, out_drho, out_dS):
+    """Rates of the elastic solid particles inside the melt run (module docstring).
+
+    Writes rows with ``solid[i] == 1`` of ``out_a`` and ``out_drho`` (the other rows are
+    left to the fluid's kernel) and every row of ``out_dS`` (zero off the solid).
+
+    x, v : (n, dim) float64 m, m/s;  m, rho : (n,) float64 kg, kg/m^3 (own density);
+    S, sig, R : (n, dim, dim) float64 — deviatoric, total and artificial stress
+        (:func:`elastic_stress`; read on solid rows);
+    solid : (n,) int8 — 1 elastic solid;  mobile : (n,) int8 — 1 liquid that moves
+        (all zero when the scene has no fluid); every other particle is fixed (a clamp);
+    rho_eff, p_wall, v_visc : (n,) kg/m^3, (n,) Pa, (n, dim) m/s — the Adami density,
+        pressure and viscous velocity of solid rows (``sph_server.boundary``) and rho, the
+        Tait pressure and v of liquid rows; read only when ``mobile`` has a 1 (may be empty
+        otherwise);
+    nbr_start (n+1,) int64, nbr_idx (nnz,) int32;  h m;  kernel int;  sigma kernel norm.;
+    shear_mod : Pa;  c_solid : m/s (P-wave speed, for Pi_ij of solid pairs);
+    alpha_solid : -;  n_as : artificial-stress exponent;  w_dp : W(dx), 1/m^dim;
+    c0 : m/s, alpha_fluid : -, nu : m^2/s — the melt's, for the reaction of its wall force;
+    gravity : (dim,) float64 m/s^2.
+    out_a : (n, dim) m/s^2;  out_drho : (n,) kg/(m^3 s);  out_dS : (n, dim, dim) Pa/s.
+    """
+    n, dim = x.shape
+    r2max = 4.0 * h * h
+    eta2 = 0.01 * h * h
+    for i in prange(n):
+        for a in range(dim):
+            for b in range(dim):
+                out_dS[i, a, b] = 0.0
+        if not solid[i]:
+            continue
+        Lg = np.zeros((dim, dim))
+        Mc = np.zeros((dim, dim))
+        acc = np.zeros(dim)
+        rho_i = rho[i]
+        ri2 = 1.0 / (rho_i * rho_i)
+        xij = np.empty(dim)
+        for kk in range(nbr_start[i], nbr_start[i + 1]):
+            j = nbr_idx[kk]
+            r2 = 0.0
+            for d in range(dim):
+                xij[d] = x[i, d] - x[j, d]
+                r2 += xij[d] * xij[d]
+            if r2 >= r2max:
+                continue
+            r = math.sqrt(r2)
+            F = kernel_dw_over_r(r, h, sigma, kernel)
+            if mobile[j]:
+                # reaction of the Adami wall force on the liquid j (sph_server.wcsph)
+                rw = rho_eff[i]
+                vdotx = 0.0
+                for d in range(dim):
+                    vdotx += (v_visc[i, d] - v[j, d]) * xij[d]
+                coef = p_wall[i] / (rw * rw) + p_wall[j] / (rho[j] * rho[j])
+                if alpha_fluid > 0.0 and vdotx < 0.0:
+                    coef += -alpha_fluid * c0 * (h * vdotx / (r2 + eta2)) / (0.5 * (rho[j] + rw))
+                lam = 0.0
+                if nu > 0.0:
+                    lam = m[j] * (rho[j] * nu + rw * nu) * F * r2 / (rho[j] * rw * (r2 + eta2))
+                for d in range(dim):
+                    acc[d] += -m[j] * coef * F * xij[d] + lam * (v_visc[i, d] - v[j, d])
+                continue
+            if solid[j]:
+                Vj = m[j] / rho[j]
+                mj = m[j]
+                rho_j = rho[j]
+                jj = np.int64(j)
+            else:
+                # fixed particle: a mirror of i at the wall's velocity
+                Vj = m[j] / rho[j]
+                mj = rho_i * Vj
+                rho_j = rho_i
+                jj = np.int64(i)
+            vdotx = 0.0
+            for d in range(dim):
+                vdotx += (v[i, d] - v[j, d]) * xij[d]
+            for a in range(dim):
+                for b in range(dim):
+                    Lg[a, b] += Vj * (v[j, a] - v[i, a]) * F * xij[b]
+                    Mc[a, b] -= Vj * F * xij[a] * xij[b]
+            pi_ij = 0.0
+            if alpha_solid > 0.0 and vdotx < 0.0:
+                mu_ij = h * vdotx / (r2 + eta2)
+                pi_ij = -alpha_solid * c_solid * mu_ij / (0.5 * (rho_i + rho_j))
+            fn = 0.0
+            if n_as > 0.0:
+                fn = (kernel_w(r, h, sigma, kernel) / w_dp) ** n_as
+            rj2 = 1.0 / (rho_j * rho_j)
+            for a in range(dim):
+                s = 0.0
+                for b in range(dim):
+                    tab = sig[i, a, b] * ri2 + sig[jj, a, b] * rj2 + fn * (R[i, a, b] + R[jj, a, b])
+                    if a == b:
+                        tab -= pi_ij
+                    s += tab * F * xij[b]
+                acc[a] += mj * s
+        # kernel-gradient correction [BonetLok99], as in elastic_rates
+        det = np.linalg.det(Mc)
+        if abs(det) > 1e-3 * abs(Mc[0, 0] * Mc[dim - 1, dim - 1]) and det != 0.0:
+            Lg = Lg @ np.linalg.inv(Mc)
+        for a in range(dim):
+            out_a[i, a] = acc[a] + gravity[a]
+        tr = 0.0
+        for a in range(dim):
+            tr += Lg[a, a]
+        for a in range(dim):
+            for b in range(dim):
+                e_ab = 0.5 * (Lg[a, b] + Lg[b, a])
+                if a == b:
+                    e_ab -= tr / dim
+                rot = 0.0
+                for c in range(dim):
+                    om_bc = 0.5 * (Lg[b, c] - Lg[c, b])
+                    om_ac = 0.5 * (Lg[a, c] - Lg[c, a])
+                    rot += S[i, a, c] * om_bc + om_ac * S[i, c, b]
+                out_dS[i, a, b] = 2.0 * shear_mod * e_ab + rot
+        out_drho[i] = -rho_i * tr
+
+
 class ElasticSolid:
     """Standalone thermo-elastic SPH solid (formulas in the module docstring).
 
@@ -251,6 +438,9 @@ class ElasticSolid:
         self.fixed = (np.zeros(n, dtype=np.int8) if fixed is None
                       else np.asarray(fixed, dtype=bool).astype(np.int8))
         self.p = np.zeros(n)
+        self._active = np.ones(n, dtype=np.int8)
+        self._rho_free = np.full(n, self.rho0)
+        self._T_free = np.full(n, self.T_ref)
         self._sig = np.zeros((n, dim, dim))
         self._R = np.zeros((n, dim, dim))
         self.a = np.zeros((n, dim))
@@ -268,8 +458,8 @@ class ElasticSolid:
         self._x_built = self.x.copy()
 
     def _rates(self, a, drho, dS):
-        elastic_stress(self.rho, self.S, self.T, self.rho0, self.c2, self.alpha_lin,
-                       self.T_ref, self.eps_as, self.p, self._sig, self._R)
+        elastic_stress(self.rho, self.S, self.T, self._active, self._rho_free, self._T_free,
+                       self.c2, self.alpha_lin, self.eps_as, self.p, self._sig, self._R)
         elastic_rates(self.x, self.v, self.m, self.rho, self.S, self._sig, self._R,
                       self.fixed, self.nbr_start, self.nbr_idx, self.h, self.kernel,
                       self.sigma, self.mu, self.c_p, self.alpha_av, self.n_as, self.w_dp,

@@ -9,6 +9,11 @@ One rate evaluation per step ("kick-drift-kick" in velocity-Verlet form, e.g.
     v^{n+1}  = v^n + dt/2 (a^n + a^{n+1})                                    (correct)
     rho^{n+1} = rho^n + dt/2 (drho^n + drho^{n+1}),  h^{n+1} likewise
 
+The deviatoric stress S of an elastic solid (``[physics] solid = "elastic"``) is integrated
+state like rho: ``S* = S^n + dt dS^n``, ``S^{n+1} = S^n + dt/2 (dS^n + dS^{n+1})``
+(:func:`predict_stress`, :func:`correct_stress`); solid particles then move with the melt
+in ``mobile`` (the mask passed to :func:`predict` and :func:`correct`).
+
 Positions and velocities are the velocity-Verlet pair (second order, time-reversible
 for velocity-independent forces); density and enthalpy use the trapezoidal rule with
 the predicted state, second order.  The rates at n+1 are kept for the next step, so a
@@ -17,12 +22,16 @@ checkpoint holds them (bit-for-bit resume).
 dt limits (``reference/physics_data.md`` sect. 5):
 acoustic ``cfl h / (c0 + |v|max)`` [Monaghan92], force ``force_factor sqrt(h/|a|max)``
 [Monaghan92], viscous ``viscous_factor h^2/nu`` [Morris97], diffusion
-``diffusion_factor h^2 / alpha_max`` [CM99], plus any registered term's own limit.
+``diffusion_factor h^2 / alpha_max`` [CM99], elastic ``cfl h / (c_p + |v|max)`` with the
+solid's P-wave speed ``c_p = sqrt((K + 2 mu (1 - 1/dim))/rho_s)`` [GMS01, sect. 5], plus
+any registered term's own limit.
 
 [Monaghan92] J.J. Monaghan, Annu. Rev. Astron. Astrophys. 30 (1992) 543.
 [Monaghan05] J.J. Monaghan, Rep. Prog. Phys. 68 (2005) 1703.
 [Morris97] J.P. Morris et al., J. Comput. Phys. 136 (1997) 214.
 [CM99] P.W. Cleary, J.J. Monaghan, J. Comput. Phys. 148 (1999) 227.
+[GMS01] J.P. Gray, J.J. Monaghan, R.P. Swift, Comput. Methods Appl. Mech. Engrg. 190
+    (2001) 6641.
 """
 
 from __future__ import annotations
@@ -85,6 +94,35 @@ def correct(v, rho, h, v0, rho0, h0, a0, drho0, dh0, a1, drho1, dh1, mobile, hea
             rho[i] = rho0[i] + hdt * (drho0[i] + drho1[i])
         if h.shape[0] > 0 and heat_free[i]:
             h[i] = h0[i] + hdt * (dh0[i] + dh1[i])
+
+
+@njit(cache=True, parallel=True)
+def predict_stress(S, dS, solid, dt):
+    """In place: S += dt dS on solid rows.
+
+    S, dS : (n, dim, dim) float64 (Pa, Pa/s); solid : (n,) int8; dt : float, s.
+    """
+    n, dim = S.shape[0], S.shape[1]
+    for i in prange(n):
+        if solid[i]:
+            for a in range(dim):
+                for b in range(dim):
+                    S[i, a, b] += dt * dS[i, a, b]
+
+
+@njit(cache=True, parallel=True)
+def correct_stress(S, S0, dS0, dS1, solid, dt):
+    """In place: S = S0 + dt/2 (dS0 + dS1) on solid rows (trapezoid, as rho).
+
+    S, S0, dS0, dS1 : (n, dim, dim) float64 (Pa, Pa, Pa/s, Pa/s); solid : (n,) int8.
+    """
+    n, dim = S.shape[0], S.shape[1]
+    hdt = 0.5 * dt
+    for i in prange(n):
+        if solid[i]:
+            for a in range(dim):
+                for b in range(dim):
+                    S[i, a, b] = S0[i, a, b] + hdt * (dS0[i, a, b] + dS1[i, a, b])
 
 
 @njit(cache=True)

@@ -58,6 +58,22 @@ class PhysicsConfig:
     surface_tension : bool — CSF curvature force with σ(T).
     marangoni : bool — thermocapillary force along the surface (needs surface_tension).
     ambient_pressure : float, Pa — p_a of eqs. 3 and 5. Default 101325.
+    solid : str — what solid particles (kind 0, phase solid) do. "rigid" (default): they
+        stay fixed, act as Adami walls for the melt and only conduct heat — the cheaper
+        choice when stress does not matter. "elastic": they move as a thermo-elastic SPH
+        solid (``sph_server.elastic_solid``: Hooke with the Jaumann rate, thermal strain
+        alpha_lin (T - T_free) from the state where each particle became solid — the start
+        or its solidification — and the artificial stress); the melt sees them as moving
+        Adami walls and they take the reaction; walls (kind 2) stay fixed; a particle that
+        melts becomes fluid with S = 0. Needs a material (E, nu, alpha_lin, rho_s).
+    solid_T_ref : float, K — optional: the solid boxes' lattice (at their density, rho_s
+        by default) is stress free at this temperature, so a box that starts at another
+        temperature expands or shrinks at once (thermal strain alpha_lin (T - solid_T_ref)).
+        Default: none — every solid box starts stress free at its own temperature.
+    solid_artificial_stress : float — eps of the artificial stress against the tensile
+        instability [GMS01 sect. 4]; 0 switches it off. Default 0.3.
+    solid_viscosity : float — Monaghan's alpha for solid-solid pairs (with the elastic wave
+        speed). Default 0.5.
     """
 
     fluid: bool = True
@@ -73,8 +89,21 @@ class PhysicsConfig:
     surface_tension: bool = False
     marangoni: bool = False
     ambient_pressure: float = 101325.0
+    solid: str = "rigid"
+    solid_T_ref: float | None = None
+    solid_artificial_stress: float = 0.3
+    solid_viscosity: float = 0.5
 
     def validate(self, err):
+        if self.solid not in ("rigid", "elastic"):
+            err("solid", f"must be 'rigid' or 'elastic', got {self.solid!r}")
+        if self.solid_T_ref is not None and not (self.solid_T_ref > 0
+                                                 and math.isfinite(self.solid_T_ref)):
+            err("solid_T_ref", f"must be > 0 K and finite, got {self.solid_T_ref}")
+        for key in ("solid_artificial_stress", "solid_viscosity"):
+            val = getattr(self, key)
+            if not (val >= 0 and math.isfinite(val)):
+                err(key, f"must be >= 0 and finite, got {val}")
         if self.recoil_mode not in ("increment", "eq4"):
             err("recoil_mode", f"must be 'increment' or 'eq4', got {self.recoil_mode!r}")
         if self.recoil and not self.phase_change:

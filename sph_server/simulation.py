@@ -20,6 +20,26 @@ Plugging in physics (the surface-tension, recoil, phase-change and coupling modu
 registered is never called and allocates nothing; the built-in terms follow
 ``[physics]`` the same way (fluid off: no pressure, wall or momentum arrays; heat
 conduction off: no conductivity arrays, no conduction loop).
+
+Solid particles (kind 0, phase solid) follow ``[physics] solid``:
+
+* ``"rigid"`` (default): they stay where they are, are Adami walls for the melt
+  (``sph_server.boundary``) and only conduct heat; ``mobile`` (kind 0 and liquid) is the
+  set that moves.
+* ``"elastic"``: they are a thermo-elastic SPH solid (``sph_server.elastic_solid``) and
+  move: ``moving`` = liquid or solid is integrated by the same predict/correct step, with
+  the deviatoric stress ``S : (n, dim, dim) Pa`` as integrated state beside rho
+  (``sim.S``, zero off the solid; it follows the particles through every reordering and
+  deletion and is in the checkpoint).  Solid pressure comes from the elastic equation of
+  state with the thermal reference density, their momentum from ``sigma = -p I + S`` with
+  the artificial stress; the melt still sees the solid as (moving) Adami walls and the
+  solid takes the reaction of that force, pair by pair, so momentum is conserved across
+  the interface (``sph_server.elastic_solid.solid_rates``); walls (kind 2) stay fixed and
+  clamp the solid.  Melting (``PhaseChangeStep`` then ``refresh_masks``) turns a solid
+  particle into fluid with S = 0 and Tait pressure; solidification makes a fluid particle
+  solid, stress free at its current density and temperature.  The time step gets the
+  ``"elastic"`` limit ``cfl h / (c_p + |v|max)``, ``c_p = sqrt((K + 2 mu (1 - 1/dim))/rho_s)``.
+  The rigid path does none of this work.
 """
 
 from __future__ import annotations
@@ -30,15 +50,18 @@ import numpy as np
 
 from sph_server import particles as P
 from sph_server.boundary import extrapolate_boundary
+from sph_server.elastic_solid import (elastic_moduli, elastic_stress, solid_rates,
+                                      update_solid_state)
 from sph_server.heat_conduction import diffusion_dt, heat_rates
-from sph_server.integrator import (SolverError, correct, first_nonfinite, max_speed_accel,
-                                   predict, select_dt)
-from sph_server.kernels import SUPPORT_FACTOR, kernel_code, kernel_sigma
+from sph_server.integrator import (SolverError, correct, correct_stress, first_nonfinite,
+                                   max_speed_accel, predict, predict_stress, select_dt)
+from sph_server.kernels import SUPPORT_FACTOR, kernel_code, kernel_sigma, kernel_w
 from sph_server.neighbours import build_cell_list, cell_order
 from sph_server.wcsph import fluid_rates, tait_density, tait_pressures
 
 _EMPTY1 = np.empty(0, dtype=np.float64)
 _EMPTY2 = np.empty((0, 0), dtype=np.float64)
+_EMPTY3 = np.empty((0, 0, 0), dtype=np.float64)
 _EMPTY_I8 = np.empty(0, dtype=np.int8)
 
 
@@ -89,6 +112,13 @@ class Simulation:
     stats : SimulationStats
     h : float, m — smoothing length;  dx : float, m — particle spacing.
     nbr_start, nbr_idx : CSR neighbour list (radius 2h + skin).
+    mobile : (n,) int8 — liquid particles (kind 0, phase liquid) when the fluid is on.
+    moving : (n,) int8 — particles integrated in x, v, rho: ``mobile`` itself for a rigid
+        solid; liquid or solid with ``[physics] solid = "elastic"``.
+    elastic : bool — ``[physics] solid == "elastic"``; then also ``S (n, dim, dim) Pa``
+        (deviatoric stress, integrated), ``dS`` (its rate, Pa/s), ``solid (n,) int8``,
+        ``rho_free (n,) kg/m^3`` and ``T_free (n,) K`` (each solid particle's stress-free
+        state), ``K, mu`` (Pa) and ``c_solid`` (m/s, P-wave speed).
     """
 
     def __init__(self, scene, particles, materials=(), params_table=None):
@@ -153,11 +183,32 @@ class Simulation:
         self.gravity = np.zeros(self.dim)
         if ph.gravity:
             self.gravity[-1] = -fl.g
+        self.elastic = ph.solid == "elastic"
+        if self.elastic:
+            if mat is None:
+                from sph_server.scene import SceneError
+
+                raise SceneError(f"{sc.path}: physics.solid = 'elastic' needs a material "
+                                 "(E, nu, alpha_lin, rho_s)")
+            self.K, self.mu = elastic_moduli(mat.E, mat.nu, self.dim)
+            self.rho_solid = mat.rho_s
+            self.c2_solid = self.K / mat.rho_s
+            self.c_solid = math.sqrt((self.K + 2.0 * self.mu * (1.0 - 1.0 / self.dim))
+                                     / mat.rho_s)
+            self.alpha_lin = mat.alpha_lin
+            self.eps_as = ph.solid_artificial_stress
+            self.n_as = 4.0  # [GMS01, sect. 4]
+            self.alpha_solid = ph.solid_viscosity
+            self.w_dp = kernel_w(self.dx, self.h, self.sigma, self.kernel)
+            self.n_solid = 0
 
     def _initialise(self):
         """Masks, scratch arrays, first neighbour list and the rates at t = 0."""
         self._rebuild_neighbours()
-        self._evaluate(self.a, self.drho, self.dh)
+        if self.elastic and self.scene.physics.solid_T_ref is not None:
+            # the boxes' lattice is the stress-free state at solid_T_ref, not at their T
+            self.T_free[self.solid.view(bool)] = self.scene.physics.solid_T_ref
+        self._evaluate(self.a, self.drho, self.dh, self.dS)
         if self.has_thermal:
             self._thermal(self.particles.h)
         self._rates_valid = True
@@ -202,6 +253,22 @@ class Simulation:
             self.v_visc = _EMPTY2
         self.mobile = np.empty(n, dtype=np.int8)
         self.heat_free = np.empty(n, dtype=np.int8)
+        if self.elastic:
+            grow("S", (n, dim, dim))
+            grow("dS", (n, dim, dim))
+            grow("dS_new", (n, dim, dim))
+            grow("rho_free", (n,))
+            grow("T_free", (n,))
+            self.S0 = np.empty((n, dim, dim))
+            self.sig = np.zeros((n, dim, dim))
+            self.R_as = np.zeros((n, dim, dim))
+            self.solid = np.zeros(n, dtype=np.int8)
+            self.moving = np.empty(n, dtype=np.int8)
+            self.fixed = np.empty(n, dtype=np.bool_)
+            self.p_wall = np.empty(n) if self.fluid_on else _EMPTY1
+        else:
+            self.S = self.dS = self.dS_new = self.S0 = _EMPTY3
+            self.moving = self.mobile
         self._n_alloc = n
         del old
 
@@ -215,6 +282,12 @@ class Simulation:
             np.equal(p.heat_bc, P.HEAT_FREE, out=self.heat_free.view(bool))
         else:
             self.heat_free[:] = 0
+        if self.elastic:
+            self.n_solid = update_solid_state(p.kind, p.phase, p.rho, p.T, self.solid,
+                                              self.rho_free, self.T_free, self.S)
+            np.logical_or(self.mobile.view(bool), self.solid.view(bool),
+                          out=self.moving.view(bool))
+            np.logical_not(self.moving.view(bool), out=self.fixed)
 
     # ------------------------------------------------------------------ hooks
     def refresh_masks(self) -> None:
@@ -286,7 +359,7 @@ class Simulation:
     def _apply_order(self, order):
         self.particles.permute(order)
         n_old = self._n_alloc
-        for name in ("a", "drho", "dh", "k", "c"):
+        for name in ("a", "drho", "dh", "k", "c", "S", "dS", "rho_free", "T_free"):
             arr = getattr(self, name, None)
             if arr is not None and arr.shape[0] == n_old and n_old > 0:
                 setattr(self, name, arr[order])
@@ -322,29 +395,54 @@ class Simulation:
         p = self.particles
         thermal_fields(h, p.material, self.params_table, p.T, self.k, self.c)
 
-    def _evaluate(self, a, drho, dh):
-        """Rates at the particles' current state into a (n,dim), drho (n,), dh (n,)."""
+    def _solid_stress(self):
+        """Elastic pressure (into ``p.p``), total and artificial stress of the solid rows."""
         p = self.particles
-        if self.has_thermal and (self.heat_on or self.terms):
+        elastic_stress(p.rho, self.S, p.T, self.solid, self.rho_free, self.T_free,
+                       self.c2_solid, self.alpha_lin, self.eps_as, p.p, self.sig, self.R_as)
+
+    def _evaluate(self, a, drho, dh, dS=_EMPTY3):
+        """Rates at the particles' current state into a (n,dim), drho (n,), dh (n,) and,
+        for an elastic solid, dS (n,dim,dim)."""
+        p = self.particles
+        if self.has_thermal and (self.heat_on or self.terms or self.elastic):
             self._thermal(p.h)
         if self.fluid_on:
             tait_pressures(p.rho, self.mobile, self.rho0, self.B, self.gamma, self.p_bg, p.p)
-            extrapolate_boundary(p.x, p.v, p.rho, p.p, self.mobile, self.nbr_start, self.nbr_idx,
+            p_b = p.p
+            if self.elastic:
+                # solids report their elastic pressure in p; the melt sees the Adami one
+                self._solid_stress()
+                np.copyto(self.p_wall, p.p)
+                p_b = self.p_wall
+            extrapolate_boundary(p.x, p.v, p.rho, p_b, self.mobile, self.nbr_start, self.nbr_idx,
                                  self.h, self.kernel, self.sigma, self.gravity, self.rho0,
                                  self.B, self.gamma, self.p_bg, self.no_slip,
-                                 p.p, self.rho_eff, self.v_visc)
-            fluid_rates(p.x, p.v, p.m, p.rho, self.rho_eff, p.p, self.v_visc, self.mobile,
+                                 p_b, self.rho_eff, self.v_visc)
+            fluid_rates(p.x, p.v, p.m, p.rho, self.rho_eff, p_b, self.v_visc, self.mobile,
                         self.nbr_start, self.nbr_idx, self.h, self.kernel, self.sigma, self.c0,
                         self.alpha, self.nu, self.delta, self.gravity, self.rho0, self.B,
                         self.gamma, self.heat_on, p.T if self.has_thermal else _EMPTY1,
                         self.k, p.heat_bc if self.has_thermal else _EMPTY_I8,
                         a, drho, dh if self.heat_on else _EMPTY1)
+            if self.elastic:
+                np.copyto(p.p, p_b, where=self.fixed)  # walls report their Adami pressure
         else:
             a[:] = 0.0
             drho[:] = 0.0
             if self.heat_on:
                 heat_rates(p.x, p.m, p.rho, p.T, self.k, p.heat_bc, self.nbr_start,
                            self.nbr_idx, self.h, self.kernel, self.sigma, dh)
+            if self.elastic:
+                self._solid_stress()
+        if self.elastic:
+            fl = self.fluid_on
+            solid_rates(p.x, p.v, p.m, p.rho, self.S, self.sig, self.R_as, self.solid,
+                        self.mobile, self.rho_eff if fl else _EMPTY1,
+                        self.p_wall if fl else _EMPTY1, self.v_visc if fl else _EMPTY2,
+                        self.nbr_start, self.nbr_idx, self.h, self.kernel, self.sigma,
+                        self.mu, self.c_solid, self.alpha_solid, self.n_as, self.w_dp,
+                        self.c0, self.alpha, self.nu, self.gravity, a, drho, dS)
         if self.has_thermal and not self.heat_on:
             dh[:] = 0.0
         if self.heat_source_on:
@@ -357,13 +455,17 @@ class Simulation:
         """Current dt limits, name -> s (see ``sph_server.integrator``)."""
         sv = self.scene.solver
         lim = {}
-        vmax, amax = max_speed_accel(self.particles.v, self.a, self.mobile)
+        vmax, amax = max_speed_accel(self.particles.v, self.a, self.moving)
         if self.fluid_on and np.any(self.mobile):
             lim["acoustic"] = sv.cfl * self.h / (self.c0 + vmax)
             if amax > 0:
                 lim["force"] = sv.force_factor * math.sqrt(self.h / amax)
             if self.nu > 0:
                 lim["viscous"] = sv.viscous_factor * self.h ** 2 / self.nu
+        if self.elastic and self.n_solid > 0:
+            lim["elastic"] = sv.cfl * self.h / (self.c_solid + vmax)
+            if amax > 0 and "force" not in lim:
+                lim["force"] = sv.force_factor * math.sqrt(self.h / amax)
         if self.heat_on:
             lim["diffusion"] = diffusion_dt(self.h, self.particles.rho, self.k, self.c,
                                             self.particles.heat_bc, sv.diffusion_factor)
@@ -376,7 +478,7 @@ class Simulation:
 
     def _motion_bound(self, dt):
         """Upper bound on any particle's displacement in a step of dt (m)."""
-        vmax, amax = max_speed_accel(self.particles.v, self.a, self.mobile)
+        vmax, amax = max_speed_accel(self.particles.v, self.a, self.moving)
         return dt * (vmax + 0.5 * dt * amax)
 
     def step(self, t_limit: float = math.inf) -> float:
@@ -395,7 +497,7 @@ class Simulation:
             self._rebuild_neighbours()
             self._rates_valid = False
         if not self._rates_valid:
-            self._evaluate(self.a, self.drho, self.dh)
+            self._evaluate(self.a, self.drho, self.dh, self.dS)
             self._rates_valid = True
         limits = self.time_step_limits()
         if not limits:
@@ -411,23 +513,29 @@ class Simulation:
                               f"solver.dt_min = {self.scene.solver.dt_min:.3e} s")
         if self._disp_bound + self._motion_bound(dt) > 0.5 * self.skin:
             self._rebuild_neighbours()
-            self._evaluate(self.a, self.drho, self.dh)  # same state, new order
+            self._evaluate(self.a, self.drho, self.dh, self.dS)  # same state, new order
         p = self.particles
         np.copyto(self.x0, p.x)
         np.copyto(self.v0, p.v)
         np.copyto(self.rho_0, p.rho)
         if self.has_thermal:
             np.copyto(self.h0, p.h)
+        if self.elastic:
+            np.copyto(self.S0, self.S)
         sv = self.scene.solver
         for attempt in range(sv.max_retries + 1):
             self._trial_dt = dt  # readable by terms during the evaluation
             bound = self._motion_bound(dt)
             predict(p.x, p.v, p.rho, p.h if self.has_thermal else _EMPTY1, self.a,
-                    self.drho, self.dh, self.mobile, self.heat_free, dt)
-            self._evaluate(self.a_new, self.drho_new, self.dh_new)
+                    self.drho, self.dh, self.moving, self.heat_free, dt)
+            if self.elastic:
+                predict_stress(self.S, self.dS, self.solid, dt)
+            self._evaluate(self.a_new, self.drho_new, self.dh_new, self.dS_new)
             correct(p.v, p.rho, p.h if self.has_thermal else _EMPTY1, self.v0, self.rho_0,
                     self.h0, self.a, self.drho, self.dh, self.a_new, self.drho_new,
-                    self.dh_new, self.mobile, self.heat_free, dt)
+                    self.dh_new, self.moving, self.heat_free, dt)
+            if self.elastic:
+                correct_stress(self.S, self.S0, self.dS, self.dS_new, self.solid, dt)
             bad = self._first_bad_field()
             if bad is None:
                 break
@@ -437,6 +545,8 @@ class Simulation:
             np.copyto(p.rho, self.rho_0)
             if self.has_thermal:
                 np.copyto(p.h, self.h0)
+            if self.elastic:
+                np.copyto(self.S, self.S0)
             if attempt == sv.max_retries:
                 raise SolverError(
                     f"t = {self.t:.6e} s: field '{bad[0]}' became non-finite at particle "
@@ -446,6 +556,8 @@ class Simulation:
         self.a, self.a_new = self.a_new, self.a
         self.drho, self.drho_new = self.drho_new, self.drho
         self.dh, self.dh_new = self.dh_new, self.dh
+        if self.elastic:
+            self.dS, self.dS_new = self.dS_new, self.dS
         if self.has_thermal:
             self._thermal(p.h)
         self._disp_bound += bound
@@ -462,7 +574,9 @@ class Simulation:
     def _first_bad_field(self):
         p = self.particles
         for name, arr in (("x", p.x), ("v", p.v), ("rho", p.rho),
-                          ("h", p.h if self.has_thermal else _EMPTY1)):
+                          ("h", p.h if self.has_thermal else _EMPTY1),
+                          ("S", self.S.reshape(self.S.shape[0], self.dim * self.dim)
+                           if self.elastic else _EMPTY1)):
             idx = first_nonfinite(arr.reshape(-1))
             if idx >= 0:
                 return name, idx // (arr.shape[1] if arr.ndim == 2 else 1)
@@ -483,6 +597,10 @@ class Simulation:
             "scalars": np.array([self.t, self.dt, self._disp_bound]),
             "heat_source_on": np.array(self.heat_source_on),
         })
+        if self.elastic:
+            st.update({"solid_S": self.S.copy(), "rate_dS": self.dS.copy(),
+                       "solid_rho_free": self.rho_free.copy(),
+                       "solid_T_free": self.T_free.copy()})
         return st
 
     @classmethod
@@ -496,6 +614,14 @@ class Simulation:
         particles = P.Particles.from_state(dim, pstate)
         sim = cls(scene, particles, materials, params_table)
         sim._allocate()
+        if sim.elastic:
+            if "solid_S" not in state:
+                raise ValueError("checkpoint has no solid stress: it was written with "
+                                 "physics.solid = 'rigid', the scene asks for 'elastic'")
+            sim.S[:] = state["solid_S"]
+            sim.dS[:] = state["rate_dS"]
+            sim.rho_free[:] = state["solid_rho_free"]
+            sim.T_free[:] = state["solid_T_free"]
         sim._update_masks()
         sim.a[:] = state["rate_a"]
         sim.drho[:] = state["rate_drho"]

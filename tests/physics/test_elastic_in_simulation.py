@@ -1,0 +1,308 @@
+"""The thermo-elastic solid inside the core ``Simulation`` (``[physics] solid = "elastic"``).
+
+* free thermal expansion of a uniformly heated 2D iron block (plane stress): strain
+  alpha_lin dT in both axes, stress free afterwards;
+* longitudinal vibration of a free-free thin bar: period 2 L / sqrt(E / rho);
+* the in-simulation kernel against the standalone reference ``ElasticSolid`` (same
+  formulas): same trajectory of a free block;
+* fluid-solid coupling: a melt drop hitting a free solid conserves total momentum (the
+  solid takes the exact reaction of the Adami wall force);
+* melting: a hot spot's particles become fluid (S = 0, Tait pressure), everything finite;
+* checkpoint / resume with S is bit for bit;
+* the ``[physics] solid`` switch refuses unknown values; the rigid default leaves solids fixed;
+* the shipped scene ``scenes/thermal_expansion_block.toml`` (a block hotter than its
+  stress-free lattice) runs through ``run_scene``.
+"""
+
+from __future__ import annotations
+
+import math
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import sph_server
+from sph_server import particles as P
+from sph_server.elastic_solid import ElasticSolid, elastic_moduli
+from sph_server.enthalpy import h_liquidus, thermo_params
+from sph_server.materials import load_material
+from sph_server.melt_physics import PhaseChangeStep
+from sph_server.scene import SceneError, scene_from_dict
+from sph_server.simulation import Simulation
+from sph_server.wcsph import tait_pressure
+
+IRON = load_material("iron")
+DX = 1e-3
+
+
+def scene(boxes, physics=None, fluid=None, solver=None, dim=2, material="iron"):
+    """A scene with an elastic iron solid, no fluid, no gravity unless given."""
+    ph = {"fluid": False, "heat_conduction": False, "gravity": False, "solid": "elastic"}
+    ph.update(physics or {})
+    doc = {"version": 1, "name": "elastic", "dim": dim, "end_time": 1.0, "material": material,
+           "physics": ph, "solver": {"dx": DX, **(solver or {})}, "box": boxes}
+    if fluid is not None:
+        doc["fluid"] = fluid
+    return scene_from_dict(doc)
+
+
+def soft_iron(tmp_path, E=2.0e9):
+    """Iron with a 100x lower Young's modulus (a user material file): elastic waves at
+    ~500 m/s, so that a fluid-solid impact takes a few hundred steps, not thousands."""
+    src = (Path(sph_server.__file__).parent / "data" / "iron.toml").read_text()
+    assert src.count("value = 211.0e9") == 1
+    path = tmp_path / "soft_iron.toml"
+    path.write_text(src.replace("value = 211.0e9", f"value = {E!r}"))
+    return str(path)
+
+
+def solid_box(nx, ny, x0=0.0, y0=0.0, **kw):
+    return {"kind": "solid", "lower": [x0, y0], "upper": [x0 + nx * DX, y0 + ny * DX], **kw}
+
+
+@pytest.mark.validation
+def test_free_thermal_expansion_is_alpha_dT():
+    """10x10 block heated uniformly by 500 K through the heat source over 5 wave transits,
+    then left to ring down: strain within 5 % of alpha dT in both axes (measured 1.0032),
+    and the pressure back below 2 % of the constrained thermal stress K alpha dT."""
+    n, dT = 10, 500.0
+    sim = Simulation.from_scene(scene([solid_box(n, n)], {"solid_viscosity": 1.0}))
+    p = sim.particles
+    x0 = p.x.copy()
+    ramp = 5 * n * DX / sim.c_solid
+    sim.set_heat_source(np.full(p.n, IRON.c_s * dT / ramp))
+    sim.advance_to(ramp)
+    sim.set_heat_source(np.zeros(p.n))
+    sim.advance_to(6 * ramp)
+    assert np.allclose(p.T, 300.0 + dT, rtol=1e-9)
+    assert sim.stats.governing.get("elastic", 0) > 0.9 * sim.stats.steps
+    for ax in (0, 1):
+        L0 = np.ptp(x0[:, ax])
+        strain = np.ptp(p.x[:, ax]) / L0 - 1.0
+        assert abs(strain / (IRON.alpha_lin * dT) - 1.0) < 0.05, (ax, strain)
+    solid = sim.solid.view(bool)
+    assert np.all(solid)
+    assert np.max(np.abs(p.p)) < 0.02 * sim.K * IRON.alpha_lin * dT
+    # pure expansion: the deviatoric stress stays small
+    assert np.max(np.abs(sim.S)) < 0.02 * sim.K * IRON.alpha_lin * dT
+
+
+@pytest.mark.validation
+def test_bar_longitudinal_period():
+    """Free-free bar 40 x 8 particles, mode 1 (v = v0 cos(pi x / L)): the mean velocity of
+    the left half crosses zero at T/4 and 3T/4, T = 2 L / sqrt(E / rho_s).  Tolerance 10 %
+    (the standalone solid measured 4.5 % long: SPH free surfaces soften a thin bar)."""
+    nx, ny = 40, 8
+    sim = Simulation.from_scene(scene([solid_box(nx, ny)],
+                                      {"solid_viscosity": 0.1, "solid_artificial_stress": 0.0}))
+    p = sim.particles
+    length = nx * DX
+    c_bar = math.sqrt(IRON.E / IRON.rho_s)
+    p.v[:, 0] = 1e-3 * c_bar * np.cos(math.pi * p.x[:, 0] / length)
+    sim.refresh()
+    period = 2 * length / c_bar
+    # the left half, by identity (rows are re-sorted at neighbour rebuilds)
+    tag = np.flatnonzero(p.x[:, 0] < length / 2)
+    left_mask = np.zeros(p.n, dtype=bool)
+    left_mask[tag] = True
+    sim.add_permute_listener(lambda order: left_mask.__setitem__(slice(None), left_mask[order]))
+    ts, us = [], []
+    while sim.t < period:
+        sim.step()
+        ts.append(sim.t)
+        us.append(p.v[left_mask, 0].mean())
+    ts, us = np.array(ts), np.array(us)
+    k = np.flatnonzero(us[:-1] * us[1:] < 0)
+    zc = ts[k] - us[k] * (ts[k + 1] - ts[k]) / (us[k + 1] - us[k])
+    assert zc.shape[0] == 2, zc
+    measured = 2 * (zc[1] - zc[0])
+    assert abs(measured / period - 1.0) < 0.10, measured / period
+
+
+def test_matches_the_standalone_reference():
+    """A free 8x8 block with a shearing and stretching initial velocity: the solid inside
+    Simulation (same cfl, no fluid, no walls) follows ``ElasticSolid`` step by step
+    (measured: identical to the last bit, the lattice order being the same)."""
+    n = 8
+    sim = Simulation.from_scene(scene([solid_box(n, n)], {"solid_viscosity": 0.5},
+                                      solver={"cfl": 0.3}))
+    p = sim.particles
+    ref = ElasticSolid(p.x.copy(), DX, IRON.rho_s, IRON.E, IRON.nu, IRON.alpha_lin,
+                       T_ref=300.0, T=300.0, alpha_av=0.5, eps_as=0.3)
+    x_init = p.x.copy()
+    c = sim.c_solid
+    v0 = 2e-3 * c * np.c_[np.sin(p.x[:, 1] / (n * DX) * math.pi),
+                          (p.x[:, 1] - 0.5 * n * DX) / (n * DX)]
+    p.v[:] = v0
+    ref.v[:] = v0
+    sim.refresh()
+    ref._rates(ref.a, ref.drho, ref.dS)
+    rows = np.arange(p.n)
+    sim.add_permute_listener(lambda order: rows.__setitem__(slice(None), rows[order]))
+    for _ in range(60):
+        dt = sim.step()
+        ref.step(dt)
+    assert sim.c_solid == pytest.approx(ref.c_p, rel=1e-12)
+    moved = np.max(np.abs(ref.x - x_init))  # 3e-5 m: 3 % of dx
+    err = np.max(np.abs(p.x - ref.x[rows]))
+    assert err < 1e-6 * moved, (err, moved)
+    s_err = np.max(np.abs(sim.S - ref.S[rows]))
+    assert s_err < 1e-6 * np.max(np.abs(ref.S)), s_err
+
+
+def test_drop_on_free_solid_conserves_momentum(tmp_path):
+    """A melt drop thrown at a free elastic block (no gravity, no walls; a soft iron so the
+    run is short): total momentum sum m v is constant to round-off, so the solid takes
+    exactly the reaction of the force the melt feels from it; the block is set moving."""
+    boxes = [solid_box(10, 6),
+             {"kind": "fluid", "lower": [3 * DX, 7 * DX], "upper": [7 * DX, 11 * DX],
+              "velocity": [0.0, -5.0]}]
+    sim = Simulation.from_scene(scene(boxes, {"fluid": True, "laminar_viscosity": True},
+                                      fluid={"c0": 60.0, "rho0": IRON.rho_s, "nu": 1e-4},
+                                      material=soft_iron(tmp_path)))
+    p = sim.particles
+    mom0 = (p.m[:, None] * p.v).sum(axis=0)
+    scale = np.sum(p.m * np.linalg.norm(p.v, axis=1))
+    t_end = 1.5 * DX / 5.0
+    sim.advance_to(t_end)
+    mom = (p.m[:, None] * p.v).sum(axis=0)
+    assert np.all(np.abs(mom - mom0) < 1e-10 * scale), (mom - mom0) / scale
+    solid = sim.solid.view(bool)
+    assert (p.m[solid] * p.v[solid, 1]).sum() < -0.05 * scale  # the drop pushed it down
+    assert np.all(np.isfinite(p.x)) and np.all(np.isfinite(sim.S))
+    assert sim.stats.governing.get("elastic", 0) > 0
+
+
+def test_hot_spot_melts_into_fluid():
+    """Top-centre particles of a block on a wall, heated past the liquidus, melt after the
+    first step (PhaseChangeStep, as the runner applies it): phase 1, in ``mobile``, S = 0,
+    Tait pressure; their solid neighbours keep moving elastically; nothing turns non-finite
+    and the block stays on the wall."""
+    boxes = [solid_box(12, 6, y0=0.0),
+             {"kind": "wall", "lower": [-3 * DX, -3 * DX], "upper": [15 * DX, 0.0]}]
+    sc = scene(boxes, {"fluid": True, "gravity": True, "phase_change": True,
+                       "heat_conduction": True},
+               fluid={"c0": 50.0, "rho0": IRON.rho_s})
+    sim = Simulation.from_scene(sc)
+    p = sim.particles
+    prm = thermo_params(IRON)
+    hot = (np.abs(p.x[:, 0] - 6 * DX) < 2 * DX) & (p.x[:, 1] > 4 * DX) & (p.kind == P.KIND_FLUID)
+    ids = np.zeros(p.n, dtype=np.int64)
+    ids[:] = np.arange(p.n)
+    sim.add_permute_listener(lambda order: ids.__setitem__(slice(None), ids[order]))
+    hot_ids = np.flatnonzero(hot)
+    p.h[hot] = h_liquidus(prm) + 0.2 * IRON.H_f
+    sim.refresh()
+    phase_step = PhaseChangeStep(sim)
+    for k in range(150):
+        sim.step()
+        phase_step(sim)
+        if k == 0:
+            melted = np.isin(ids, hot_ids)
+            assert np.all(p.phase[melted] == P.PHASE_LIQUID)
+            assert np.all(sim.mobile[melted] == 1) and np.all(sim.solid[melted] == 0)
+    melted = np.isin(ids, hot_ids)
+    assert melted.sum() == hot_ids.size
+    assert np.all(sim.S[melted] == 0.0)
+    liquid = p.phase == P.PHASE_LIQUID
+    expect = np.array([tait_pressure(r, sim.rho0, sim.B, sim.gamma, sim.p_bg)
+                       for r in p.rho[liquid]])
+    # p holds the pressure of the last rate evaluation (predicted state): close to Tait(rho)
+    assert np.allclose(p.p[liquid], expect, rtol=0.05, atol=1e-3 * sim.B)
+    solid = sim.solid.view(bool)
+    assert np.max(np.abs(sim.S[solid])) > 0.0  # the cold solid carries stress
+    for arr in (p.x, p.v, p.rho, p.p, p.h, sim.S):
+        assert np.all(np.isfinite(arr))
+    assert p.x[p.kind == P.KIND_FLUID, 1].min() > -0.5 * DX
+
+
+def test_resume_with_stress_is_bit_for_bit():
+    boxes = [solid_box(8, 5),
+             {"kind": "fluid", "lower": [2 * DX, 6 * DX], "upper": [6 * DX, 9 * DX],
+              "velocity": [1.0, -3.0]}]
+    sc = scene(boxes, {"fluid": True}, fluid={"c0": 60.0, "rho0": IRON.rho_s})
+    sim = Simulation.from_scene(sc)
+    for _ in range(20):
+        sim.step()
+    state = {k: np.copy(v) for k, v in sim.state().items()}
+    stats = sim.stats.as_dict()
+    for _ in range(40):
+        sim.step()
+    resumed = Simulation.from_state(sc, state, stats)
+    for _ in range(40):
+        resumed.step()
+    a, b = sim.state(), resumed.state()
+    assert a.keys() == b.keys() and "solid_S" in a
+    for key in a:
+        assert np.array_equal(a[key], b[key]), key
+    assert np.max(np.abs(sim.S)) > 0.0
+    rigid = scene(boxes, {"fluid": True, "solid": "rigid"}, fluid={"c0": 60.0, "rho0": IRON.rho_s})
+    state_rigid = Simulation.from_scene(rigid).state()
+    with pytest.raises(ValueError, match="physics.solid = 'rigid'"):
+        Simulation.from_state(sc, state_rigid)
+
+
+def test_solid_switch_is_validated():
+    with pytest.raises(SceneError, match=r"'physics\.solid' must be 'rigid' or 'elastic', "
+                                         r"got 'plastic'"):
+        scene([solid_box(3, 3)], {"solid": "plastic"})
+    with pytest.raises(SceneError, match="solid_artificial_stress"):
+        scene([solid_box(3, 3)], {"solid_artificial_stress": -1.0})
+    with pytest.raises(SceneError, match="solid_T_ref"):
+        scene([solid_box(3, 3)], {"solid_T_ref": -5.0})
+    doc = {"version": 1, "name": "x", "dim": 2, "end_time": 1.0,
+           "physics": {"fluid": False, "solid": "elastic"}, "solver": {"dx": DX},
+           "box": [dict(solid_box(3, 3), density=1000.0)]}
+    with pytest.raises(SceneError, match="needs a material"):
+        Simulation.from_scene(scene_from_dict(doc))
+
+
+def test_rigid_default_keeps_solids_fixed():
+    """Default ``solid = "rigid"``: solid particles neither move nor carry a stress."""
+    boxes = [solid_box(6, 3),
+             {"kind": "fluid", "lower": [1 * DX, 4 * DX], "upper": [5 * DX, 7 * DX],
+              "velocity": [0.0, -3.0]}]
+    sc = scene(boxes, {"fluid": True, "solid": "rigid"}, fluid={"c0": 60.0, "rho0": IRON.rho_s})
+    assert sc.physics.solid == "rigid"
+    sim = Simulation.from_scene(sc)
+    p = sim.particles
+    solid = (p.kind == P.KIND_FLUID) & (p.phase == P.PHASE_SOLID)
+    xs = np.sort(p.x[solid], axis=0)
+    sim.advance_to(1.5 * DX / 3.0)
+    solid = (p.kind == P.KIND_FLUID) & (p.phase == P.PHASE_SOLID)
+    assert np.array_equal(np.sort(p.x[solid], axis=0), xs)
+    assert sim.moving is sim.mobile and sim.S.size == 0 and "solid_S" not in sim.state()
+    assert "elastic" not in sim.time_step_limits()
+
+
+@pytest.mark.validation
+def test_shipped_expansion_scene(tmp_path):
+    """``scenes/thermal_expansion_block.toml`` through ``run_scene`` (what ``keyhole run``
+    does for a scene without laser): the block starts at 800 K on a lattice stress free at
+    300 K, so its first frame holds the constrained thermal pressure exactly,
+    ``p = c^2 rho_s (1 - (1 + alpha dT)^-dim)`` (plane stress: c^2 rho_s = K), and its last
+    frame has expanded by alpha dT within 5 % (measured 0.988) with the ringing damped."""
+    import meshio
+
+    from sph_server.output import run_scene
+    from sph_server.scene import load_scene
+
+    path = Path(__file__).resolve().parents[2] / "scenes" / "thermal_expansion_block.toml"
+    sc = load_scene(path)
+    assert sc.physics.solid == "elastic" and sc.physics.solid_T_ref == 300.0
+    summary = run_scene(path, tmp_path / "out")
+    assert summary["stability"]["rejected_steps"] == 0
+    assert summary["stability"]["governing"]["elastic"] > 0.9 * summary["steps"]
+    frames = sorted((tmp_path / "out" / "frames").glob("*.vtu"))
+    dT = sc.boxes[0].temperature - 300.0
+    K, _ = elastic_moduli(IRON.E, IRON.nu, 2)
+    first, last = meshio.read(frames[0]), meshio.read(frames[-1])
+    p_exact = K * (1.0 - (1.0 + IRON.alpha_lin * dT) ** -2)
+    assert np.allclose(first.point_data["p"], p_exact, rtol=1e-12)
+    L0 = np.ptp(first.points[:, 0])
+    for ax in (0, 1):
+        strain = np.ptp(last.points[:, ax]) / L0 - 1.0
+        assert abs(strain / (IRON.alpha_lin * dT) - 1.0) < 0.05, (ax, strain)
+    assert np.max(np.abs(last.point_data["p"])) < 0.05 * p_exact
