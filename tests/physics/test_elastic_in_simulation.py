@@ -10,6 +10,7 @@
 * melting: a hot spot's particles become fluid (S = 0, Tait pressure), everything finite;
 * checkpoint / resume with S is bit for bit;
 * the ``[physics] solid`` switch refuses unknown values; the rigid default leaves solids fixed;
+* a column on wall particles under its weight (the wall clamp): static stress and shortening;
 * the shipped scene ``scenes/thermal_expansion_block.toml`` (a block hotter than its
   stress-free lattice) runs through ``run_scene``.
 """
@@ -35,6 +36,19 @@ from sph_server.wcsph import tait_pressure
 
 IRON = load_material("iron")
 DX = 1e-3
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """These scenes have 100-300 particles and run hundreds of steps: one numba thread,
+    as the runner chooses below 20 000 particles (on a busy machine the thread barriers
+    of ~10 parallel kernels per step cost more than the work)."""
+    import numba
+
+    old = numba.get_num_threads()
+    numba.set_num_threads(1)
+    yield
+    numba.set_num_threads(old)
 
 
 def scene(boxes, physics=None, fluid=None, solver=None, dim=2, material="iron"):
@@ -306,3 +320,65 @@ def test_shipped_expansion_scene(tmp_path):
         strain = np.ptp(last.points[:, ax]) / L0 - 1.0
         assert abs(strain / (IRON.alpha_lin * dT) - 1.0) < 0.05, (ax, strain)
     assert np.max(np.abs(last.point_data["p"])) < 0.05 * p_exact
+
+
+@pytest.mark.validation
+def test_free_expansion_3d():
+    """3D: a 6x6x6 block at 800 K on a lattice stress free at 300 K starts with the exact
+    constrained pressure K (1 - (1 + alpha dT)^-3) and expands by alpha dT in every axis
+    within 5 % after 40 wave transits (measured 0.991)."""
+    n, dx = 6, 1e-4
+    doc = {"version": 1, "name": "b3", "dim": 3, "end_time": 1.0, "material": "iron",
+           "physics": {"fluid": False, "gravity": False, "solid": "elastic",
+                       "solid_T_ref": 300.0, "solid_viscosity": 1.0},
+           "solver": {"dx": dx},
+           "box": [{"kind": "solid", "lower": [0.0] * 3, "upper": [n * dx] * 3,
+                    "temperature": 800.0}]}
+    sim = Simulation.from_scene(scene_from_dict(doc))
+    p = sim.particles
+    dT = 500.0
+    K, _ = elastic_moduli(IRON.E, IRON.nu, 3)
+    assert np.allclose(p.p, K * (1.0 - (1.0 + IRON.alpha_lin * dT) ** -3), rtol=1e-12)
+    x0 = p.x.copy()
+    sim.advance_to(40 * n * dx / sim.c_solid)
+    for ax in range(3):
+        strain = np.ptp(p.x[:, ax]) / np.ptp(x0[:, ax]) - 1.0
+        assert abs(strain / (IRON.alpha_lin * dT) - 1.0) < 0.05, (ax, strain)
+    assert np.max(np.abs(p.p)) < 0.01 * 3 * K * IRON.alpha_lin * dT
+
+
+@pytest.mark.validation
+def test_column_on_wall_under_its_weight():
+    """A 6 x 16 column standing on wall particles (the clamp) under a strong gravity
+    g = 2e6 m/s^2, switched on at t = 0: averaged over 8 quarter-wave periods 4 H / c the
+    column rings about its static state, plane stress with free sides:
+    ``sigma_zz = -rho g (H - z)``, ``p = rho g (H - z)/2``, top shortening
+    ``rho g H^2 / (2 E)``.  Measured: mid-column pressure 1.08, shortening 1.13 of the
+    analytic values (SPH softness: the bar's wave period is 4.5 % long, E_eff ~ 0.92 E).
+    Tolerances 12 % and 20 %."""
+    nx, nz, g = 6, 16, 2e6
+    boxes = [solid_box(nx, nz),
+             {"kind": "wall", "lower": [-3 * DX, -3 * DX], "upper": [(nx + 3) * DX, 0.0]}]
+    sim = Simulation.from_scene(scene(boxes, {"gravity": True, "solid_viscosity": 1.0},
+                                      fluid={"g": g}))
+    p = sim.particles
+    H = nz * DX
+    period = 4 * H / math.sqrt(IRON.E / IRON.rho_s)
+    ids = np.arange(p.n)
+    sim.add_permute_listener(lambda order: ids.__setitem__(slice(None), ids[order]))
+    z_init = p.x[:, 1].copy()
+    solid_init = sim.solid.view(bool).copy()
+    p_sum = np.zeros(p.n)
+    top_sum = 0.0
+    while sim.t < 8 * period:
+        dt = sim.step()
+        p_sum[ids] += p.p * dt
+        top_sum += p.x[sim.solid.view(bool), 1].max() * dt
+    p_mean = p_sum / sim.t
+    mid = solid_init & (z_init > 4 * DX) & (z_init < 12 * DX)
+    ratio_p = np.mean(p_mean[mid] / (IRON.rho_s * g * (H - z_init[mid]) / 2))
+    assert abs(ratio_p - 1.0) < 0.12, ratio_p
+    shortening = (H - 0.5 * DX) - top_sum / sim.t
+    ratio_d = shortening / (IRON.rho_s * g * H ** 2 / (2 * IRON.E))
+    assert abs(ratio_d - 1.0) < 0.20, ratio_d
+    assert p.x[sim.solid.view(bool), 1].min() > 0.0  # the wall holds it
