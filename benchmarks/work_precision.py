@@ -20,6 +20,10 @@ Parts (``--part``, repeatable; default all):
   0.025 ms reference on ``benchmarks/scenes/coupling_interval.toml``, the ray tracer called
   in-process (no sockets): absorbed energy, enthalpy gain, melted particles, keyhole depth at
   the end.
+- ``coupling_quick``: the same intervals on a quick spot weld
+  (``benchmarks/scenes/coupling_quick.toml``, iron at dx = 40 µm: fluid, recoil, 11 250
+  particles) against a 0.025 ms reference: keyhole depth at every 0.1 ms, absorbed energy, enthalpy gain.
+  ``--source-follow none`` runs it with the paper's fixed per-particle sources.
 
 Results are merged into ``docs/figures/work_precision.json`` (one entry per part, so a part
 can be rerun alone); ``docs/work_precision.md`` and ``docs/figures/wp_*.png`` are rewritten
@@ -50,6 +54,7 @@ DOCS = ROOT / "docs"
 FIG = DOCS / "figures"
 STORE = FIG / "work_precision.json"
 COUPLING_SCENE = ROOT / "benchmarks" / "scenes" / "coupling_interval.toml"
+QUICK_SCENE = ROOT / "benchmarks" / "scenes" / "coupling_quick.toml"
 CMD = "python benchmarks/work_precision.py"
 
 HEAT_RES = (20, 40, 80, 160)
@@ -144,8 +149,11 @@ def _f(x):
 from tests.direct_exchange import DirectExchange  # noqa: E402
 
 
-def coupled_run(interval_ms, seed=None, fluid=None, scene_path=COUPLING_SCENE):
-    """Run the coupling scene with exchange interval ``interval_ms``; end-state measures."""
+def coupled_run(interval_ms, seed=None, fluid=None, scene_path=COUPLING_SCENE, follow=None,
+                end_s=None):
+    """Run the coupling scene with exchange interval ``interval_ms``; end-state measures.
+
+    ``follow`` overrides ``coupling.source_follow`` ("beam" or "none"), ``end_s`` the end time."""
     from sph_server.keyhole_measures import measure_keyhole
     from sph_server.runner import CoupledRun
     from sph_server.scene import scene_from_dict
@@ -156,6 +164,11 @@ def coupled_run(interval_ms, seed=None, fluid=None, scene_path=COUPLING_SCENE):
         doc["laser"]["seed"] = int(seed)
     if fluid is not None:
         doc["physics"]["fluid"] = bool(fluid)
+    if follow is not None:
+        doc["coupling"]["source_follow"] = follow
+    if end_s is not None:
+        doc["end_time"] = float(end_s)
+    doc.setdefault("output", {})["vtk"] = False
     scene = scene_from_dict(doc, str(scene_path))
     with tempfile.TemporaryDirectory() as out:
         run = CoupledRun(scene, out)
@@ -177,6 +190,9 @@ def coupled_run(interval_ms, seed=None, fluid=None, scene_path=COUPLING_SCENE):
             "residual_rel": e["residual_rel"], "melted_particles": melted,
             "evaporated_particles": int(s["particles_evaporated"]),
             "depth_end_m": float(km.depth_m), "wall_s": wall, "trace_s": ex.trace_s,
+            "keyhole": [{"t": k["t"], "depth_m": k["depth_m"]} for k in s["keyhole"]],
+            "source_lost_J": e["source_lost_J"],
+            "source_follow": scene.sections["coupling"].source_follow, "t_end_s": t_end,
             "seed": seed if seed is not None else doc["laser"].get("seed", 0)}
 
 
@@ -202,6 +218,37 @@ def part_coupling(res_ms, seed=None, noise=True, fluid=None):
         print(f"coupling: {r['interval_ms']:g} ms seed {r['seed']}: absorbed {r['absorbed_J']:.4f} J, "
               f"gain {r['enthalpy_gain_J']:.4f} J, melted {r['melted_particles']}, depth "
               f"{r['depth_end_m'] * 1e6:.0f} um, {r['wall_s']:.1f} s", flush=True)
+    return rows
+
+
+def _depth_at(row, t):
+    """Axial keyhole depth of ``row``'s surface at time t (the exchange or final surface
+    measured closest to t), m."""
+    k = min(row["keyhole"], key=lambda e: abs(e["t"] - t))
+    return k["depth_m"] if abs(k["t"] - t) < 1e-9 else None
+
+
+def part_coupling_quick(res_ms, follow=None, end_ms=None):
+    """The quick scene at each interval of ``res_ms`` and the 0.025 ms reference."""
+    flag = (f" --source-follow {follow}" if follow else "") + (f" --end {end_ms:g}" if end_ms else "")
+    end_s = end_ms * 1e-3 if end_ms else None
+    ref = coupled_run(COUPLING_REF, scene_path=QUICK_SCENE, follow=follow, end_s=end_s)
+    ref["command"] = f"{CMD} --part coupling_quick --res {COUPLING_REF:g}{flag}"
+    print(f"coupling_quick: reference {ref['wall_s']:.0f} s", flush=True)
+    rows = [ref]
+    for ms in res_ms:
+        if ms == COUPLING_REF:
+            continue
+        r = coupled_run(ms, scene_path=QUICK_SCENE, follow=follow, end_s=end_s)
+        r["command"] = f"{CMD} --part coupling_quick --res {ms:g}{flag}"
+        rows.append(r)
+    for r in rows:
+        for key in ("absorbed_J", "enthalpy_gain_J", "melted_particles", "depth_end_m"):
+            r[f"{key}_rel_diff"] = ((r[key] - ref[key]) / ref[key]) if ref[key] else None
+        print(f"coupling_quick ({r['source_follow']}): {r['interval_ms']:g} ms: absorbed "
+              f"{r['absorbed_J']:.4f} J, gain {r['enthalpy_gain_J']:.4f} J, depth "
+              + ", ".join(f"{k['depth_m'] * 1e6:.0f}" for k in r["keyhole"])
+              + f" um, {r['wall_s']:.0f} s", flush=True)
     return rows
 
 
@@ -485,12 +532,50 @@ def markdown(store) -> str:
               "particle's source to its neighbours, when a source particle evaporates.",
               ""]
         L.append("")
+    for qkey in ("coupling_quick", "coupling_quick_none"):
+        if qkey in store:
+            L += _markdown_coupling_quick(store[qkey])
     return "\n".join(L) + "\n"
+
+
+def _markdown_coupling_quick(s):
+    r = s["rows"]
+    follow = r[0]["source_follow"]
+    times = sorted({round(k["t"], 9) for k in r[0]["keyhole"]
+                    if abs(k["t"] / 1e-4 - round(k["t"] / 1e-4)) < 1e-6})  # every 0.1 ms
+    L = [f"## Coupling interval on the quick spot weld (sources: `source_follow = \"{follow}\"`)",
+         "",
+         "`benchmarks/scenes/coupling_quick.toml` (a quick spot weld: iron, 3 kW, 0.3 mm spot, "
+         "dx = 40 µm, 0.6 mm plate, fluid, recoil, "
+         f"11 250 particles, run to {r[0]['t_end_s'] * 1e3:g} ms) at each exchange interval "
+         "against the 0.025 ms reference, "
+         "ray tracer in-process. Depth: axial keyhole depth of the reconstructed surface at "
+         "the times every run has a surface for (the first exchange is at t = 0). "
+         + ("Sources follow the beam: re-deposited at each neighbour rebuild and moved along "
+            "the beam to the first matter when their receivers are gone "
+            "(`sph_server/heat_sources.py`)." if follow == "beam" else
+            "Sources are the paper's: fixed on the particles chosen at the exchange.")
+         + f" Load {s['machine']['load_avg_1min']}.",
+         "",
+         "| interval [ms] | " + " | ".join(f"depth {t * 1e3:g} ms [µm]" for t in times[1:])
+         + " | absorbed [J] | Δ | enthalpy gain [J] | Δ | source lost / absorbed | wall [s] | command |",
+         "|---|" + "---|" * (len(times) - 1) + "---|---|---|---|---|---|---|"]
+    for x in sorted(r, key=lambda x: -x["interval_ms"]):
+        ds = []
+        for t in times[1:]:
+            d = _depth_at(x, t)
+            ds.append("–" if d is None else f"{d * 1e6:.0f}")
+        L.append(f"| {x['interval_ms']:g} | " + " | ".join(ds) + f" | {x['absorbed_J']:.4f} | "
+                 f"{_pct(x['absorbed_J_rel_diff'])} | {x['enthalpy_gain_J']:.4f} | "
+                 f"{_pct(x['enthalpy_gain_J_rel_diff'])} | "
+                 f"{x['source_lost_J'] / x['absorbed_J']:.3f} | {x['wall_s']:.0f} | `{x['command']}` |")
+    return L + [""]
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--part", action="append", choices=["heat", "stefan", "rays", "recoil", "coupling"],
+    ap.add_argument("--part", action="append",
+                    choices=["heat", "stefan", "rays", "recoil", "coupling", "coupling_quick"],
                     help="run only this part (repeatable); default all")
     ap.add_argument("--res", type=float, nargs="+",
                     help="resolutions of the part: heat particles across, stefan dx in µm, "
@@ -498,6 +583,9 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="a fast subset of every part")
     ap.add_argument("--fluid", action="store_true", help="coupling: run the scene with fluid on")
     ap.add_argument("--coupling-seed", type=int, help="coupling: ray seed of the --res runs")
+    ap.add_argument("--source-follow", choices=["beam", "none"],
+                    help="coupling_quick: override coupling.source_follow (default: the scene's)")
+    ap.add_argument("--end", type=float, help="coupling_quick: end time in ms (default the scene's)")
     ap.add_argument("--no-docs", action="store_true", help="print only; do not touch docs/")
     args = ap.parse_args(argv)
     parts = args.part or ["heat", "stefan", "rays", "recoil", "coupling"]
@@ -516,6 +604,9 @@ def main(argv=None):
             rows = part_rays(4 if args.quick else 12)
         elif part == "recoil":
             rows = part_recoil()
+        elif part == "coupling_quick":
+            rows = part_coupling_quick(args.res or (COUPLING_RES_QUICK if args.quick else COUPLING_RES),
+                                       follow=args.source_follow, end_ms=args.end)
         else:
             rows = part_coupling(args.res or (COUPLING_RES_QUICK if args.quick else COUPLING_RES),
                                  seed=args.coupling_seed, noise=not args.res,
@@ -523,9 +614,12 @@ def main(argv=None):
         entry = {"rows": rows, "machine": machine, "part_wall_s": time.perf_counter() - t0,
                  "quick": bool(args.quick), "fluid": bool(args.fluid)}
         print(f"{part}: {entry['part_wall_s']:.1f} s", flush=True)
-        if args.res or args.no_docs:
+        if (args.res and part != "coupling_quick") or args.no_docs:
             continue  # single rows are printed, not stored over the full table
-        store[part + ("_fluid" if part == "coupling" and args.fluid else "")] = entry
+        key = part + ("_fluid" if part == "coupling" and args.fluid else "")
+        if part == "coupling_quick" and args.source_follow == "none":
+            key += "_none"
+        store[key] = entry
     if not args.no_docs:
         STORE.write_text(json.dumps(store, indent=1))
         plots(store)

@@ -298,7 +298,9 @@ class CoupledRun:
         # the plate's side faces are not the weld's surface: keep 2 dx away from them
         inner = np.all((p.x[:, :2] > self.plate_lo[:2] + 2 * sim.dx)
                        & (p.x[:, :2] < self.plate_hi[:2] - 2 * sim.dx), axis=1)
-        cand = (r2 < self.roi ** 2) & (p.kind != P.KIND_WALL) & inner
+        # walls are candidates too: a keyhole drilled down to the plate's support must end on
+        # it (rays reflect there, their absorbed power is booked lost), not open a hole
+        cand = (r2 < self.roi ** 2) & inner
         is_surf, _ = detect_surface(p.x, sim.nbr_start, sim.nbr_idx, sim.support,
                                     math.radians(self.cfg.cone_angle_deg), cand)
         idx = np.flatnonzero(is_surf)
