@@ -51,7 +51,8 @@ Two users of the kernels:
     2.3]: ``dv_i/dt += -sum_j m_j (p_j/rho_j^2 + p~_i/rho~_i^2 + Pi_ij) grad_i W_ij
     + sum_j m_j (mu_j + rho~_i nu) F r^2/(rho_j rho~_i (r^2 + eta^2)) (v~_i - v_j)``,
     with the melt's c0, alpha and nu — the same numbers ``sph_server.wcsph`` uses for the
-    wall's force on the liquid);
+    wall's force on the liquid).  Approximation: p~_i is Adami's eq. (27) for a wall at
+    rest (``a_w = 0``), the solid's own acceleration is left out of the extrapolation;
   - a fixed particle ``j`` (a wall, kind 2): a mirror of ``i`` held at ``v_j`` — it
     carries ``sigma_i``, ``rho_i``, ``R_i`` (zero normal gradient of stress, as Adami's
     extrapolation is for pressure) and mass ``rho_i V_j``; its velocity enters L, so a

@@ -191,7 +191,6 @@ class Simulation:
                 raise SceneError(f"{sc.path}: physics.solid = 'elastic' needs a material "
                                  "(E, nu, alpha_lin, rho_s)")
             self.K, self.mu = elastic_moduli(mat.E, mat.nu, self.dim)
-            self.rho_solid = mat.rho_s
             self.c2_solid = self.K / mat.rho_s
             self.c_solid = math.sqrt((self.K + 2.0 * self.mu * (1.0 - 1.0 / self.dim))
                                      / mat.rho_s)

@@ -193,7 +193,8 @@ def test_hot_spot_melts_into_fluid():
     """Top-centre particles of a block on a wall, heated past the liquidus, melt after the
     first step (PhaseChangeStep, as the runner applies it): phase 1, in ``mobile``, S = 0,
     Tait pressure; their solid neighbours keep moving elastically; nothing turns non-finite
-    and the block stays on the wall."""
+    and the block stays on the wall.  (The sudden heating is a thermal shock: for that one
+    step the hot solid particles hold ~5 GPa — a stress test of the switch.)"""
     boxes = [solid_box(12, 6, y0=0.0),
              {"kind": "wall", "lower": [-3 * DX, -3 * DX], "upper": [15 * DX, 0.0]}]
     sc = scene(boxes, {"fluid": True, "gravity": True, "phase_change": True,
@@ -382,3 +383,30 @@ def test_column_on_wall_under_its_weight():
     ratio_d = shortening / (IRON.rho_s * g * H ** 2 / (2 * IRON.E))
     assert abs(ratio_d - 1.0) < 0.20, ratio_d
     assert p.x[sim.solid.view(bool), 1].min() > 0.0  # the wall holds it
+
+
+def test_solidified_particles_start_stress_free():
+    """Melt particles whose enthalpy is below the solidus become solid at the first
+    PhaseChangeStep: in ``solid``, out of ``mobile``, with their current density and
+    temperature as the stress-free state (so their elastic pressure starts at zero)."""
+    boxes = [solid_box(8, 4),
+             {"kind": "fluid", "lower": [2 * DX, 4 * DX], "upper": [6 * DX, 6 * DX],
+              "temperature": 1000.0}]
+    sc = scene(boxes, {"fluid": True, "phase_change": True},
+               fluid={"c0": 50.0, "rho0": IRON.rho_s})
+    sim = Simulation.from_scene(sc)
+    p = sim.particles
+    was_fluid = p.phase == P.PHASE_LIQUID
+    assert was_fluid.sum() == 8 and np.all(sim.rho_free[was_fluid] == 0.0)
+    p.rho[was_fluid] *= 0.99  # a melt density other than the solid's
+    sim.refresh()
+    ids = np.arange(p.n)
+    sim.add_permute_listener(lambda order: ids.__setitem__(slice(None), ids[order]))
+    PhaseChangeStep(sim)(sim)
+    new = np.isin(ids, np.flatnonzero(was_fluid))
+    assert np.all(p.phase[new] == P.PHASE_SOLID)
+    assert np.all(sim.solid[new] == 1) and np.all(sim.mobile[new] == 0)
+    assert np.array_equal(sim.rho_free[new], p.rho[new])
+    assert np.array_equal(sim.T_free[new], p.T[new]) and np.all(sim.S[new] == 0.0)
+    sim.step()
+    assert np.all(np.isfinite(p.p)) and np.max(np.abs(p.p[new])) < 1e-3 * sim.K
