@@ -62,6 +62,26 @@ def write_vtu(path, particles, extra=None) -> None:
                  binary=True)
 
 
+def von_mises(S):
+    """Von Mises equivalent stress of deviatoric stresses, Pa.
+
+    ``sigma_vM = sqrt(3/2 S:S)`` for S (n, dim, dim) deviatoric (traceless) in Pa
+    [Timoshenko & Goodier, Theory of Elasticity, §§ 76-77; von Mises 1913]: pure shear tau
+    gives sqrt(3) tau, uniaxial stress s (S = s·diag(2/3, -1/3, -1/3)) gives s. In 2D the
+    in-plane S of the plane-stress solid is used as it is.
+    """
+    S = np.asarray(S, dtype=np.float64)
+    return np.sqrt(1.5 * np.einsum("nij,nij->n", S, S))
+
+
+def frame_fields(sim) -> dict:
+    """Extra per-particle fields of a frame that live on the Simulation, not the particles:
+    with ``[physics] solid = "elastic"`` the von Mises stress of the solid (Pa)."""
+    if getattr(sim, "elastic", False):
+        return {"von_mises": von_mises(sim.S[: sim.particles.n])}
+    return {}
+
+
 def write_pvd(path, entries) -> None:
     """Write a ParaView .pvd collection: entries = [(time s, relative file name)]."""
     lines = ['<?xml version="1.0"?>',
@@ -210,7 +230,7 @@ def run_scene(scene_path, out_dir, resume: bool = False) -> dict:
         nonlocal frame_idx
         if oc.vtk:
             name = f"particles_{frame_idx:06d}.vtu"
-            write_vtu(frames_dir / name, sim.particles)
+            write_vtu(frames_dir / name, sim.particles, frame_fields(sim))
             pvd.append((sim.t, f"frames/{name}"))
             write_pvd(out / "particles.pvd", pvd)
         frame_idx += 1

@@ -39,7 +39,8 @@ from sph_server.heat_sources import deposit, triangle_centroids_areas
 from sph_server.keyhole_measures import axial_depth, measure_keyhole
 from sph_server.melt_physics import EjectionLimit, HeatingLimit, PhaseChangeStep
 from sph_server.output import (CHECKPOINT_NAME, CheckpointError, _atomic_write_text, read_checkpoint,
-                               run_scene, write_checkpoint, write_pvd, write_resolved_scene, write_vtu)
+                               run_scene, write_checkpoint, write_pvd, write_resolved_scene, write_vtu,
+                               frame_fields)
 from sph_server.scene import load_scene
 from sph_server.simulation import Simulation
 from sph_server.surface_detection import detect_surface
@@ -476,9 +477,10 @@ class CoupledRun:
 
     # ------------------------------------------------------------------ output
     def _extra_fields(self):
-        if self.recoil is None:
-            return None
-        return {"p_recoil": self.recoil.p_recoil, "T_surface": self.recoil.T_surface}
+        extra = frame_fields(self.sim)
+        if self.recoil is not None:
+            extra.update({"p_recoil": self.recoil.p_recoil, "T_surface": self.recoil.T_surface})
+        return extra or None
 
     def _frame(self):
         if not self.scene.output.vtk:

@@ -321,6 +321,22 @@ def test_shipped_expansion_scene(tmp_path):
         strain = np.ptp(last.points[:, ax]) / L0 - 1.0
         assert abs(strain / (IRON.alpha_lin * dT) - 1.0) < 0.05, (ax, strain)
     assert np.max(np.abs(last.point_data["p"])) < 0.05 * p_exact
+    # the frames carry the solid's von Mises stress (finite, >= 0, not all zero while ringing)
+    vm = [meshio.read(f).point_data["von_mises"] for f in frames]
+    assert all(np.isfinite(v).all() and (v >= 0).all() for v in vm)
+    assert max(v.max() for v in vm) > 0
+
+
+def test_von_mises_of_pure_shear_and_uniaxial_stress():
+    """sqrt(3/2 S:S): pure shear tau -> sqrt(3) tau; uniaxial s -> s."""
+    from sph_server.output import von_mises
+
+    tau, s_ax = 2.0e6, 5.0e6
+    shear = np.zeros((1, 3, 3))
+    shear[0, 0, 1] = shear[0, 1, 0] = tau
+    uni = (s_ax * np.diag([2 / 3, -1 / 3, -1 / 3]))[None]
+    assert von_mises(shear)[0] == pytest.approx(np.sqrt(3) * tau, rel=1e-14)
+    assert von_mises(uni)[0] == pytest.approx(s_ax, rel=1e-14)
 
 
 @pytest.mark.validation
