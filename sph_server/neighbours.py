@@ -7,8 +7,8 @@ The list is CSR (``docs/internals.md``): ``nbr_start : (n+1,) int64`` and
 reuses it while no particle has moved more than ``skin / 2`` since the build
 (Verlet 1967): every pair within ``2h`` at a later step is then still in the list.
 
-Cells have edge ``>= radius``, so neighbours of a particle lie in its own and the
-``3^dim`` adjacent cells.  The build is two passes over particles (count, fill), each
+Cells have edge ``>= radius / 2``, so neighbours of a particle lie in the block of
+``5^dim`` cells around its own.  The build is two passes over particles (count, fill), each
 parallel over the destination ``i`` that writes only its own row, so the result is
 deterministic and independent of the thread count.
 """
@@ -17,6 +17,10 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit, prange
+
+
+#: cells searched on each side of a particle's cell; the cell edge is radius / _REACH
+_REACH = 2
 
 
 @njit(cache=True)
@@ -93,60 +97,68 @@ def _bin_particles(keys, ncell_total, cell_start, cell_particles):
 
 
 @njit(cache=True)
-def _scan_row(i, x, r2max, lo, edge, ncell, cell_start, cell_particles, out_idx, pos, write):
-    """Count (write=False) or write (write=True) the neighbours of i; returns the count."""
+def _scan_row(i, x, r2max, lo, edge, ncell, reach, cell_start, cell_particles, out_idx, pos,
+              write):
+    """Count (write=False) or write (write=True) the neighbours of i; returns the count.
+
+    The neighbours lie in the block of (2 reach + 1)^dim cells around i's cell (cell edge
+    >= radius / reach).  Cell keys run x fastest, so the cells along x of each (y, z) row of
+    the block are one contiguous range of ``cell_particles``.  No arrays are allocated here
+    (this runs twice per particle per build, in parallel).
+    """
     dim = x.shape[1]
-    c = np.zeros(3, dtype=np.int64)
-    for d in range(dim):
-        cd = int((x[i, d] - lo[d]) / edge)
-        if cd >= ncell[d]:
-            cd = ncell[d] - 1
-        c[d] = cd
-    zlo = -1 if dim == 3 else 0
-    zhi = 1 if dim == 3 else 0
+    c0 = min(int((x[i, 0] - lo[0]) / edge), ncell[0] - 1)
+    c1 = min(int((x[i, 1] - lo[1]) / edge), ncell[1] - 1)
+    c2 = min(int((x[i, 2] - lo[2]) / edge), ncell[2] - 1) if dim == 3 else 0
+    zlo = -reach if dim == 3 else 0
+    zhi = reach if dim == 3 else 0
+    xi0 = x[i, 0]
+    xi1 = x[i, 1]
+    xi2 = x[i, 2] if dim == 3 else 0.0
+    cxa = max(c0 - reach, 0)
+    cxb = min(c0 + reach, ncell[0] - 1)
     count = 0
     for dz in range(zlo, zhi + 1):
-        cz = c[2] + dz
+        cz = c2 + dz
         if cz < 0 or cz >= ncell[2]:
             continue
-        for dy in range(-1, 2):
-            cy = c[1] + dy
+        for dy in range(-reach, reach + 1):
+            cy = c1 + dy
             if cy < 0 or cy >= ncell[1]:
                 continue
-            for dx in range(-1, 2):
-                cx = c[0] + dx
-                if cx < 0 or cx >= ncell[0]:
+            base = ncell[0] * (cy + ncell[1] * cz)
+            for k in range(cell_start[base + cxa], cell_start[base + cxb + 1]):
+                j = cell_particles[k]
+                if j == i:
                     continue
-                key = cx + ncell[0] * (cy + ncell[1] * cz)
-                for k in range(cell_start[key], cell_start[key + 1]):
-                    j = cell_particles[k]
-                    if j == i:
-                        continue
-                    r2 = 0.0
-                    for d in range(dim):
-                        dd = x[i, d] - x[j, d]
-                        r2 += dd * dd
-                    if r2 < r2max:
-                        if write:
-                            out_idx[pos + count] = j
-                        count += 1
+                d0 = xi0 - x[j, 0]
+                d1 = xi1 - x[j, 1]
+                r2 = d0 * d0 + d1 * d1
+                if dim == 3:
+                    d2 = xi2 - x[j, 2]
+                    r2 += d2 * d2
+                if r2 < r2max:
+                    if write:
+                        out_idx[pos + count] = j
+                    count += 1
     return count
 
 
 @njit(cache=True, parallel=True)
-def _count_rows(x, r2max, lo, edge, ncell, cell_start, cell_particles, counts):
+def _count_rows(x, r2max, lo, edge, ncell, reach, cell_start, cell_particles, counts):
     n = x.shape[0]
     dummy = np.empty(0, dtype=np.int32)
     for i in prange(n):
-        counts[i] = _scan_row(i, x, r2max, lo, edge, ncell, cell_start, cell_particles,
+        counts[i] = _scan_row(i, x, r2max, lo, edge, ncell, reach, cell_start, cell_particles,
                               dummy, 0, False)
 
 
 @njit(cache=True, parallel=True)
-def _fill_rows(x, r2max, lo, edge, ncell, cell_start, cell_particles, nbr_start, nbr_idx):
+def _fill_rows(x, r2max, lo, edge, ncell, reach, cell_start, cell_particles, nbr_start,
+               nbr_idx):
     n = x.shape[0]
     for i in prange(n):
-        _scan_row(i, x, r2max, lo, edge, ncell, cell_start, cell_particles,
+        _scan_row(i, x, r2max, lo, edge, ncell, reach, cell_start, cell_particles,
                   nbr_idx, nbr_start[i], True)
 
 
@@ -177,21 +189,25 @@ def build_cell_list(x, radius, nbr_idx_buffer=None):
     if not np.all(np.isfinite(x)):
         raise ValueError("x contains non-finite positions")
     keys = np.empty(n, dtype=np.int64)
-    lo, edge, ncell = cell_keys(x, float(radius), 4 * n + 64, keys)
+    # cells of half the radius, 5^dim of them searched: 42 % fewer candidate pairs than
+    # cells of the radius (5^3/8 = 15.6 against 3^3 = 27 radius^3 of volume); with the
+    # allocation-free row scan, a 27 000-particle lattice at radius 3.25 dx built in 0.32 s
+    # instead of 0.90 s (one thread, same loaded machine; build time in benchmarks/sph_step.py)
+    lo, edge, ncell = cell_keys(x, float(radius) / _REACH, 16 * n + 64, keys)
     ncell_total = int(ncell[0] * ncell[1] * ncell[2])
     cell_start = np.empty(ncell_total + 1, dtype=np.int64)
     cell_particles = np.empty(n, dtype=np.int64)
     _bin_particles(keys, ncell_total, cell_start, cell_particles)
     counts = np.empty(n, dtype=np.int64)
     r2max = float(radius) ** 2
-    _count_rows(x, r2max, lo, edge, ncell, cell_start, cell_particles, counts)
+    _count_rows(x, r2max, lo, edge, ncell, _REACH, cell_start, cell_particles, counts)
     np.cumsum(counts, out=nbr_start[1:])
     nnz = int(nbr_start[-1])
     if nbr_idx_buffer is not None and nbr_idx_buffer.shape[0] >= nnz:
         nbr_idx = nbr_idx_buffer[:nnz]
     else:
         nbr_idx = np.empty(nnz, dtype=np.int32)
-    _fill_rows(x, r2max, lo, edge, ncell, cell_start, cell_particles, nbr_start, nbr_idx)
+    _fill_rows(x, r2max, lo, edge, ncell, _REACH, cell_start, cell_particles, nbr_start, nbr_idx)
     return nbr_start, nbr_idx
 
 
