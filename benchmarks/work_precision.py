@@ -509,13 +509,15 @@ def markdown(store) -> str:
         nz = noise_rows[0] if noise_rows else None
         g01 = by.get(0.1, {}).get("enthalpy_gain_J_rel_diff")
         L += ["", "Reading it (numbers from the table above):", "",
-              "- Heat sources are held for an interval on the particles chosen at its start "
-              "(eqs. 8–10). A particle that evaporates (or, fluid on, is ejected) during the interval is deleted with its "
-              "source, so that power reaches no one until the next exchange, and the surface "
-              "uncovered beneath it is not heated: deposited/absorbed = " + ratios + ". The "
-              "runner's `residual_rel` compares with `deposited_J`, so it does not show this loss.",
-              "- The enthalpy gain and the melted count converge as the interval shrinks "
-              "(about first order with fluid off); at the paper's 0.1 ms the enthalpy gain is "
+              "- Heat sources stay where the tracer put them for the interval and are re-deposited "
+              "on the matter in their reach at every neighbour rebuild and deletion, following the "
+              "beam to the first matter below when their receivers are gone "
+              "(`coupling.source_follow = \"beam\"`, `sph_server/heat_sources.py`; with the "
+              "paper's per-particle sources an evaporated particle's power reached no one until "
+              "the next exchange). deposited/absorbed = " + ratios + ": what is left is power "
+              "absorbed on triangles with no matter beneath them (booked as `source_lost_J`).",
+              "- The enthalpy gain and the melted count approach the reference as the interval "
+              "shrinks; at the paper's 0.1 ms the enthalpy gain is "
               + (f"{g01:+.0%}" if g01 is not None else "–") + " off the 0.025 ms reference."
               + (f" The Monte-Carlo noise floor (reference with ray seed {nz['seed']}) is "
                  f"{_pct(nz['absorbed_J_rel_diff'])} in absorbed energy and "
@@ -528,8 +530,6 @@ def markdown(store) -> str:
                "- With fluid off the absorbed energy hardly depends on the interval (the flat "
                "crater changes little what the tracer sees); what differs is what reaches the "
                "particles."),
-              "- Remedy (for the coupling owner): re-detect the surface, or hand a deleted "
-              "particle's source to its neighbours, when a source particle evaporates.",
               ""]
         L.append("")
     for qkey in ("coupling_quick", "coupling_quick_none"):
