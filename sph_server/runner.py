@@ -302,6 +302,10 @@ class CoupledRun:
         # walls are candidates too: a keyhole drilled down to the plate's support must end on
         # it (rays reflect there, their absorbed power is booked lost), not open a hole
         cand = (r2 < self.roi ** 2) & inner
+        # spatter: drops thrown clear of the plate are not its surface (a height field over
+        # the keyhole mouth would tent over a drop and close the keyhole to the tracer)
+        attached = self._attached()
+        cand &= attached
         is_surf, _ = detect_surface(p.x, sim.nbr_start, sim.nbr_idx, sim.support,
                                     math.radians(self.cfg.cone_angle_deg), cand)
         idx = np.flatnonzero(is_surf)
@@ -316,7 +320,7 @@ class CoupledRun:
                 return np.zeros((0, 3, 3)), np.zeros(0), int(idx.size)
             tri, tri_T = reconstruct_delaunay(p.x[idx], p.T[idx])
         else:
-            sel = np.flatnonzero(cand | (r2 < (self.roi + 3 * sim.h) ** 2))
+            sel = np.flatnonzero(cand | ((r2 < (self.roi + 3 * sim.h) ** 2) & attached))
             if sel.size == 0:
                 return np.zeros((0, 3, 3)), np.zeros(0), 0
             lo = np.array([bx - self.roi, by - self.roi, p.x[sel, 2].min() - 2 * sim.h])
@@ -324,6 +328,24 @@ class CoupledRun:
             vol = p.m[sel] / p.rho[sel]
             tri, tri_T = reconstruct_marching_cubes(p.x[sel], vol, p.T[sel], sim.h, sim.dx / 2, lo, hi)
         return np.asarray(tri, dtype=np.float64), np.asarray(tri_T, dtype=np.float64), int(idx.size)
+
+    def _attached(self):
+        """(n,) bool: particles connected to the plate through the neighbour list.
+
+        The connected components of the neighbour graph (pairs closer than 2h + skin); the
+        plate is the largest one (it holds the walls and the bulk), every other component is
+        a drop thrown clear of it."""
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        sim = self.sim
+        n = sim.particles.n
+        g = csr_matrix((np.ones(sim.nbr_idx.shape[0], dtype=np.int8), sim.nbr_idx, sim.nbr_start),
+                       shape=(n, n))
+        n_comp, labels = connected_components(g, directed=False)
+        if n_comp == 1:
+            return np.ones(n, dtype=np.bool_)
+        return labels == np.argmax(np.bincount(labels))
 
     # ------------------------------------------------------------------ the loop
     def run(self, server, on_progress=None) -> dict:
