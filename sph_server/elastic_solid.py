@@ -176,6 +176,37 @@ def update_solid_state(kind, phase, rho, T, out_solid, rho_free, T_free, S):
     return count
 
 
+@njit(cache=True)
+def _jaumann(i, Lg, Mc, S, shear_mod, out_dS):
+    """Corrected velocity gradient → Hooke/Jaumann stress rate of particle i; returns tr L.
+
+    ``L = Lg M^-1`` (kernel-gradient correction [BonetLok99], exact for a linear velocity
+    field also at a free surface, where the plain sums miss the absent neighbours; skipped
+    when M is near singular), ``e = (L + L^T)/2``, ``Omega = (L - L^T)/2``,
+    ``dS/dt = 2 mu (e - tr(e)/dim I) + S Omega^T + Omega S`` [GMS01, eq. (2.6)].
+    Lg, Mc : (dim, dim) float64; S, out_dS : (n, dim, dim) Pa, Pa/s.
+    """
+    dim = Lg.shape[0]
+    det = np.linalg.det(Mc)
+    if abs(det) > 1e-3 * abs(Mc[0, 0] * Mc[dim - 1, dim - 1]) and det != 0.0:
+        Lg = Lg @ np.linalg.inv(Mc)
+    tr = 0.0
+    for a in range(dim):
+        tr += Lg[a, a]
+    for a in range(dim):
+        for b in range(dim):
+            e_ab = 0.5 * (Lg[a, b] + Lg[b, a])
+            if a == b:
+                e_ab -= tr / dim
+            rot = 0.0
+            for c in range(dim):
+                om_bc = 0.5 * (Lg[b, c] - Lg[c, b])
+                om_ac = 0.5 * (Lg[a, c] - Lg[c, a])
+                rot += S[i, a, c] * om_bc + om_ac * S[i, c, b]
+            out_dS[i, a, b] = 2.0 * shear_mod * e_ab + rot
+    return tr
+
+
 @njit(cache=True, parallel=True)
 def elastic_rates(x, v, m, rho, S, sig, R, fixed, nbr_start, nbr_idx, h, kernel, sigma,
                   shear_mod, c_sound, alpha_av, n_as, w_dp, out_a, out_drho, out_dS):
@@ -240,28 +271,9 @@ def elastic_rates(x, v, m, rho, S, sig, R, fixed, nbr_start, nbr_idx, h, kernel,
                         tab -= pi_ij
                     s += tab * F * xij[b]
                 acc[a] += m[j] * s
-        # kernel-gradient correction [BonetLok99]: L = Lg M^-1, exact for linear v also
-        # at a free surface, where the plain sums miss the absent neighbours
-        det = np.linalg.det(Mc)
-        if abs(det) > 1e-3 * abs(Mc[0, 0] * Mc[dim - 1, dim - 1]) and det != 0.0:
-            Lg = Lg @ np.linalg.inv(Mc)
         for a in range(dim):
             out_a[i, a] = acc[a]
-        tr = 0.0
-        for a in range(dim):
-            tr += Lg[a, a]
-        for a in range(dim):
-            for b in range(dim):
-                e_ab = 0.5 * (Lg[a, b] + Lg[b, a])
-                if a == b:
-                    e_ab -= tr / dim
-                rot = 0.0
-                for c in range(dim):
-                    om_bc = 0.5 * (Lg[b, c] - Lg[c, b])
-                    om_ac = 0.5 * (Lg[a, c] - Lg[c, a])
-                    rot += S[i, a, c] * om_bc + om_ac * S[i, c, b]
-                out_dS[i, a, b] = 2.0 * shear_mod * e_ab + rot
-        out_drho[i] = -rho[i] * tr
+        out_drho[i] = -rho[i] * _jaumann(i, Lg, Mc, S, shear_mod, out_dS)
 
 
 @njit(cache=True, parallel=True)
@@ -363,27 +375,9 @@ def solid_rates(x, v, m, rho, S, sig, R, solid, mobile, rho_eff, p_wall, v_visc,
                         tab -= pi_ij
                     s += tab * F * xij[b]
                 acc[a] += mj * s
-        # kernel-gradient correction [BonetLok99], as in elastic_rates
-        det = np.linalg.det(Mc)
-        if abs(det) > 1e-3 * abs(Mc[0, 0] * Mc[dim - 1, dim - 1]) and det != 0.0:
-            Lg = Lg @ np.linalg.inv(Mc)
         for a in range(dim):
             out_a[i, a] = acc[a] + gravity[a]
-        tr = 0.0
-        for a in range(dim):
-            tr += Lg[a, a]
-        for a in range(dim):
-            for b in range(dim):
-                e_ab = 0.5 * (Lg[a, b] + Lg[b, a])
-                if a == b:
-                    e_ab -= tr / dim
-                rot = 0.0
-                for c in range(dim):
-                    om_bc = 0.5 * (Lg[b, c] - Lg[c, b])
-                    om_ac = 0.5 * (Lg[a, c] - Lg[c, a])
-                    rot += S[i, a, c] * om_bc + om_ac * S[i, c, b]
-                out_dS[i, a, b] = 2.0 * shear_mod * e_ab + rot
-        out_drho[i] = -rho_i * tr
+        out_drho[i] = -rho_i * _jaumann(i, Lg, Mc, S, shear_mod, out_dS)
 
 
 class ElasticSolid:
