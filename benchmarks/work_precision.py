@@ -196,6 +196,13 @@ def coupled_run(interval_ms, seed=None, fluid=None, scene_path=COUPLING_SCENE, f
             "seed": seed if seed is not None else doc["laser"].get("seed", 0)}
 
 
+def _rel_diffs(rows, ref):
+    """Each row's relative difference to the reference row, per end-state measure."""
+    for r in rows:
+        for key in ("absorbed_J", "enthalpy_gain_J", "melted_particles", "depth_end_m"):
+            r[f"{key}_rel_diff"] = ((r[key] - ref[key]) / ref[key]) if ref[key] else None
+
+
 def part_coupling(res_ms, seed=None, noise=True, fluid=None):
     """The reference (0.025 ms, scene seed) and each interval of ``res_ms`` (ray seed ``seed``,
     default the scene's); with ``noise``, the reference again with ray seed 1."""
@@ -212,9 +219,8 @@ def part_coupling(res_ms, seed=None, noise=True, fluid=None):
         r["command"] = (f"{CMD} --part coupling --res {ms:g}{flag}"
                         + (f" --coupling-seed {sd}" if sd is not None else ""))
         rows.append(r)
+    _rel_diffs(rows, ref)
     for r in rows:
-        for key in ("absorbed_J", "enthalpy_gain_J", "melted_particles", "depth_end_m"):
-            r[f"{key}_rel_diff"] = ((r[key] - ref[key]) / ref[key]) if ref[key] else None
         print(f"coupling: {r['interval_ms']:g} ms seed {r['seed']}: absorbed {r['absorbed_J']:.4f} J, "
               f"gain {r['enthalpy_gain_J']:.4f} J, melted {r['melted_particles']}, depth "
               f"{r['depth_end_m'] * 1e6:.0f} um, {r['wall_s']:.1f} s", flush=True)
@@ -242,9 +248,8 @@ def part_coupling_quick(res_ms, follow=None, end_ms=None):
         r = coupled_run(ms, scene_path=QUICK_SCENE, follow=follow, end_s=end_s)
         r["command"] = f"{CMD} --part coupling_quick --res {ms:g}{flag}"
         rows.append(r)
+    _rel_diffs(rows, ref)
     for r in rows:
-        for key in ("absorbed_J", "enthalpy_gain_J", "melted_particles", "depth_end_m"):
-            r[f"{key}_rel_diff"] = ((r[key] - ref[key]) / ref[key]) if ref[key] else None
         print(f"coupling_quick ({r['source_follow']}): {r['interval_ms']:g} ms: absorbed "
               f"{r['absorbed_J']:.4f} J, gain {r['enthalpy_gain_J']:.4f} J, depth "
               + ", ".join(f"{k['depth_m'] * 1e6:.0f}" for k in r["keyhole"])
