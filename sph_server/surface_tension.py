@@ -254,13 +254,20 @@ def surface_curvature(x, m, rho, active, nvec, nbr_start, nbr_idx, h, kernel, si
                     for b in range(dim):
                         At[p, q] += tb[a, p] * A[a, b] * tb[b, q]
                         Mt[p, q] += tb[a, p] * M[a, b] * tb[b, q]
+        # M_t must be well conditioned: a drop of two particles, or neighbours all along the
+        # normal, leaves it rank deficient (entries of rounding size, of either sign), and
+        # its curvature is not resolved: kappa = 0 there, never 0/0
         kappa = 0.0
+        tr_m = 0.0
+        for a in range(dim):
+            tr_m += M[a, a]
         if k == 1:
-            if Mt[0, 0] > 0.0:
+            if Mt[0, 0] > 1e-6 * tr_m:
                 kappa = -At[0, 0] / Mt[0, 0]
         else:
             det = Mt[0, 0] * Mt[1, 1] - Mt[0, 1] * Mt[1, 0]
-            if det > 1e-12 * (Mt[0, 0] * Mt[1, 1] + 1e-300):
+            tr_t = Mt[0, 0] + Mt[1, 1]
+            if tr_t > 1e-6 * tr_m and det > 1e-6 * tr_t * tr_t:
                 # tr(At Mt^-1) with Mt^-1 = [[m11, -m01], [-m10, m00]] / det
                 kappa = -(At[0, 0] * Mt[1, 1] - At[0, 1] * Mt[1, 0]
                           - At[1, 0] * Mt[0, 1] + At[1, 1] * Mt[0, 0]) / det

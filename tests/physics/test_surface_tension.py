@@ -215,3 +215,32 @@ def test_oscillating_drop_periods():
     first = np.abs(ds[ts < period]).max()
     last = np.abs(ds[ts > 1.5 * period]).max()
     assert last < first
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_two_particle_drop_has_no_curvature_and_stays_finite(seed):
+    """A drop of two particles (seen in the spot weld at 0.85 ms: melt that ran off the plate)
+    gives a rank-deficient tangent moment matrix whose entries are rounding noise of either
+    sign; its curvature is not resolved and must be 0, not 0/0 = NaN."""
+    from sph_server.surface_tension import csf_accelerations, surface_curvature
+
+    h = 6.5e-5
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=3)
+    d /= np.linalg.norm(d)
+    x = np.array([[0.0, 0.0, 0.0], 0.18 * h * d]) + rng.uniform(-1e-3, 1e-3, 3)
+    m = np.full(2, 9.84e-10)
+    rho = np.array([7751.2, 7982.2])
+    T = np.full(2, 1811.0)
+    act = np.ones(2, dtype=np.int8)
+    ns, ni = np.array([0, 1, 2]), np.array([1, 0], dtype=np.int32)
+    sig = kernel_sigma(h, 3, WENDLAND_C2)
+    nv = np.zeros((2, 3))
+    colour_gradient(x, m, rho, act, ns, ni, h, WENDLAND_C2, sig, nv)
+    kap, rel = np.zeros(2), np.zeros(2, dtype=np.int8)
+    surface_curvature(x, m, rho, act, nv, ns, ni, h, WENDLAND_C2, sig, 0.1, kap, rel)
+    assert np.all(kap == 0.0), kap
+    a, kb = np.zeros((2, 3)), np.zeros(2)
+    csf_accelerations(x, m, rho, T, act, nv, kap, rel, ns, ni, h, WENDLAND_C2, sig, 1.8, -4e-4,
+                      1811.0, 0.0, True, a, kb)
+    assert np.isfinite(a).all() and np.isfinite(kb).all()
