@@ -88,6 +88,8 @@ class Message:
 
     TYPE: ClassVar[str] = ""
     HEADER: ClassVar[dict[str, tuple]] = {}  # name -> accepted python types
+    #: header fields that may be left out (an extension of the message); absent = None
+    OPTIONAL: ClassVar[dict[str, tuple]] = {}
     ARRAYS: ClassVar[dict[str, _Arr]] = {}
 
     def header_fields(self) -> dict[str, Any]:
@@ -193,6 +195,8 @@ class Surface(Message):
     stl : binary STL bytes (n triangles). temperature : (n,) float32, K.
     beam : {"position": [x, y, z] m, "direction": [dx, dy, dz], "power_W", "spot_diameter_m",
     "velocity": [vx, vy, vz] m/s}.
+    share : optional ``{"index": i, "count": S}`` (:class:`RayShare`): trace only share i of
+    the S shares of the surface's rays. Absent (None): trace all rays, as a single client does.
     """
 
     TYPE: ClassVar[str] = "surface"
@@ -202,6 +206,7 @@ class Surface(Message):
         "t": _FLOAT,
         "beam": (dict,),
     }
+    OPTIONAL: ClassVar[dict] = {"share": (dict,)}
     ARRAYS: ClassVar[dict] = {
         "stl": _Arr(("|u1",), 1, finite=False),
         "temperature": _Arr(("<f4",), 1, nonnegative=True),
@@ -212,6 +217,7 @@ class Surface(Message):
     beam: dict = field(default_factory=dict)
     stl: bytes = b""
     temperature: np.ndarray | None = None
+    share: dict | None = None
     v: str = PROTOCOL_VERSION
 
     @property
@@ -219,10 +225,20 @@ class Surface(Message):
         """``beam`` typed and checked (ProtocolError naming the field; see :class:`BeamState`)."""
         return BeamState.from_header(self.beam, "surface.beam")
 
+    @property
+    def ray_share(self) -> "RayShare | None":
+        """``share`` typed and checked (None: all rays; ProtocolError naming the field)."""
+        return None if self.share is None else RayShare.from_header(self.share, "surface.share")
+
 
 @dataclass(frozen=True, eq=False)
 class Intensity(Message):
-    """Client → server: absorbed intensity per triangle (W/m², float32) and the power book."""
+    """Client → server: absorbed intensity per triangle (W/m²) and the power book.
+
+    Without ``share``, ``intensity`` is float32 and the book covers all rays of the surface.
+    With ``share`` (the surface's, echoed), it is float64 — the server sums the shares before
+    it rounds — and ``incident_W`` … ``n_rays`` cover that share's rays only.
+    """
 
     TYPE: ClassVar[str] = "intensity"
     HEADER: ClassVar[dict] = {
@@ -235,7 +251,8 @@ class Intensity(Message):
         "n_rays": (int,),
         "trace_s": _FLOAT,
     }
-    ARRAYS: ClassVar[dict] = {"intensity": _Arr(("<f4",), 1, nonnegative=True)}
+    OPTIONAL: ClassVar[dict] = {"share": (dict,)}
+    ARRAYS: ClassVar[dict] = {"intensity": _Arr(("<f4", "<f8"), 1, nonnegative=True)}
     session_id: str = ""
     step: int = 0
     incident_W: float = 0.0
@@ -245,7 +262,13 @@ class Intensity(Message):
     n_rays: int = 0
     trace_s: float = 0.0
     intensity: np.ndarray | None = None
+    share: dict | None = None
     v: str = PROTOCOL_VERSION
+
+    @property
+    def ray_share(self) -> "RayShare | None":
+        """``share`` typed and checked (None: all rays; ProtocolError naming the field)."""
+        return None if self.share is None else RayShare.from_header(self.share, "intensity.share")
 
 
 @dataclass(frozen=True, eq=False)
@@ -291,6 +314,8 @@ POLARISATIONS = ("unpolarised", "circular", "s", "p")
 OPTICS_KINDS = ("table", "constant")
 #: Most rays a welcome may ask for (the tracer holds ~100 bytes a ray at once).
 MAX_RAYS = 100_000_000
+#: Most shares the rays of one surface may be split into (``surface.share.count``).
+MAX_SHARES = 4096
 
 
 def _is_number(value) -> bool:
@@ -419,6 +444,53 @@ class BeamState:
         return h
 
 
+@dataclass(frozen=True)
+class RayShare:
+    """Share ``index`` of the ``count`` shares of one surface's rays (``surface.share``).
+
+    The N rays of a surface (``welcome.tracer.n_rays``) are numbered 0 … N−1 in the order
+    the tracer draws them from the surface's seed; share i of S holds the rays
+    [⌊iN/S⌋, ⌊(i+1)N/S⌋) (:meth:`ray_range`), each carrying P/N as in a trace of all N. The
+    S shares partition the rays, so the server's sum of their tallies, in share order, is a
+    function of (surface, seed, N, S) alone — whichever client traced which share.
+    ``index`` in [0, count), ``count`` in [1, :data:`MAX_SHARES`] (and <= N, checked by the
+    tracer, which knows N).
+    """
+
+    index: int
+    count: int
+
+    def __post_init__(self):
+        RayShare.from_header({"index": self.index, "count": self.count}, "share")
+
+    @classmethod
+    def from_header(cls, share, where: str = "surface.share") -> "RayShare":
+        """Check a share map; raise ProtocolError naming ``where.field`` on anything wrong."""
+        if not isinstance(share, dict):
+            raise ProtocolError(f"{where} must be a map, got {type(share).__name__}", code="bad_field")
+        count = _integer(f"{where}.count", _require(where, share, "count"), low=1, high=MAX_SHARES)
+        index = _integer(f"{where}.index", _require(where, share, "index"), low=0, high=count - 1)
+        state = object.__new__(cls)
+        object.__setattr__(state, "index", index)
+        object.__setattr__(state, "count", count)
+        return state
+
+    def to_header(self) -> dict:
+        return {"index": self.index, "count": self.count}
+
+    def ray_range(self, n_rays: int) -> tuple[int, int]:
+        """The rays [start, stop) of this share among ``n_rays``: ⌊iN/S⌋, ⌊(i+1)N/S⌋.
+
+        Raises ProtocolError (``bad_field``) when there are fewer rays than shares (a share
+        would be empty)."""
+        n = int(n_rays)
+        if self.count > n:
+            raise ProtocolError(f"surface.share.count {self.count} is more than the {n} rays of "
+                                "the surface (welcome.tracer.n_rays): a share would be empty",
+                                code="bad_field")
+        return self.index * n // self.count, (self.index + 1) * n // self.count
+
+
 def check_tracer_settings(tracer: dict, where: str = "welcome.tracer") -> None:
     """Types and ranges of the optional keys of ``welcome.tracer`` (SPEC): n_rays in
     [1, MAX_RAYS], max_reflections >= 0, seed >= 0 (integers), reflection, sampling."""
@@ -492,12 +564,23 @@ def encode(msg: Message) -> list[bytes | memoryview]:
         check_header_shape(f"{msg.TYPE}.{name}", value)
         _check_finite_value(f"{msg.TYPE}.{name}", value)
         header[name] = value
+    for name in msg.OPTIONAL:
+        value = getattr(msg, name)
+        if value is None:
+            continue  # absent: the message as a peer without the extension sends it
+        check_header_shape(f"{msg.TYPE}.{name}", value)
+        if name == "share":
+            value = RayShare.from_header(value, f"{msg.TYPE}.share").to_header()
+        header[name] = value
     frames: list = []
     arrays = []
     for name, spec in msg.ARRAYS.items():
         value = getattr(msg, name)
         if value is None:
             continue
+        if isinstance(msg, Intensity) and name == "intensity":
+            # one share's tally is float64 (the server sums before rounding); a whole one float32
+            spec = _Arr(("<f8",) if msg.share is not None else ("<f4",), 1, nonnegative=True)
         arr = _as_wire_array(name, spec, value)
         if spec.finite and arr.dtype.kind == "f" and not np.isfinite(arr).all():
             bad = np.flatnonzero(~np.isfinite(arr))
@@ -590,6 +673,16 @@ def decode(frames: list, max_triangles: int = MAX_TRIANGLES) -> Message:
         if types is _FLOAT:
             value = float(value)
         kwargs[name] = value
+    for name, types in cls.OPTIONAL.items():
+        if header.get(name) is None:
+            continue  # absent (or nil): the extension is not in use
+        value = header[name]
+        if not isinstance(value, types) or isinstance(value, bool):
+            raise ProtocolError(
+                f"{cls.TYPE}.{name} must be {types[0].__name__}, got {type(value).__name__}",
+                code="bad_field",
+            )
+        kwargs[name] = value
     declared = header.get("arrays", [])
     if not isinstance(declared, list):
         raise ProtocolError("header field 'arrays' must be a list")
@@ -662,6 +755,7 @@ def _validate_semantics(msg: Message, max_triangles: int) -> None:
             )
     if isinstance(msg, Surface):
         BeamState.from_header(msg.beam, "surface.beam")
+        msg.ray_share  # noqa: B018 - checks surface.share (ProtocolError naming the field)
     if isinstance(msg, Welcome):
         check_tracer_settings(msg.tracer)
         check_optics_settings(msg)
@@ -669,6 +763,15 @@ def _validate_semantics(msg: Message, max_triangles: int) -> None:
             _choice("welcome.beam.profile", msg.beam["profile"], PROFILES)
     if isinstance(msg, Intensity) and msg.intensity is None:
         raise ProtocolError("intensity message lacks array 'intensity'", code="missing_field")
+    if isinstance(msg, Intensity):
+        share = msg.ray_share  # ProtocolError naming intensity.share.index / .count
+        want = "<f4" if share is None else "<f8"
+        if msg.intensity.dtype.str != want:
+            raise ProtocolError(
+                f"array 'intensity' has dtype {msg.intensity.dtype.str!r}; "
+                + ("an answer for one share (intensity.share) is float64 '<f8'" if share else
+                   "an answer for the whole surface (no intensity.share) is float32 '<f4'"),
+                code="bad_dtype")
 
 
 def messages_equal(a: Message, b: Message) -> bool:

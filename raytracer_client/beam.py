@@ -152,7 +152,8 @@ class Beam:
 
     # -- sampling -------------------------------------------------------------------------
     def sample(self, n_rays: int, *, seed: int = 0, sampling: str = "random",
-               start_offset: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+               start_offset: float = 0.0, ray_range: tuple[int, int] | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
         """Ray origins and directions that sample this beam's intensity profile.
 
         Parameters
@@ -163,17 +164,20 @@ class Beam:
         sampling : ``"random"`` or ``"sobol"``.
         start_offset : float, m. Axial coordinate (along ``direction`` from ``position``) of
             the plane across the axis on which the rays start.
+        ray_range : (start, stop) or None. Only rays start … stop−1 of the ``n_rays`` (one
+            share of them), bit for bit the rows of the full sample; None: all.
 
         Returns
         -------
-        origins : (n_rays, 3) float64, m.
-        directions : (n_rays, 3) float64, unit vectors.
+        origins : (m, 3) float64, m; m = n_rays, or stop − start.
+        directions : (m, 3) float64, unit vectors.
         Each ray carries power_W / n_rays.
         """
         n_rays = int(n_rays)
         if n_rays < 0:
             raise ValueError(f"n_rays must be >= 0, got {n_rays}")
-        u = uniform_samples(n_rays, seed=seed, sampling=sampling)
+        u = uniform_samples(n_rays, seed=seed, sampling=sampling, ray_range=ray_range)
+        n_rays = u.shape[0]
         if self.profile == "gaussian":
             r = self.radius_m * np.sqrt(-0.5 * np.log1p(-u[:, 0]))
         else:
@@ -196,17 +200,32 @@ class Beam:
         return origins, directions
 
 
-def uniform_samples(n: int, *, seed: int = 0, sampling: str = "random") -> np.ndarray:
-    """(n, 2) float64 numbers in [0, 1): pseudo-random (PCG64) or scrambled Sobol (seeded)."""
+def uniform_samples(n: int, *, seed: int = 0, sampling: str = "random",
+                    ray_range: tuple[int, int] | None = None) -> np.ndarray:
+    """(n, 2) float64 numbers in [0, 1): pseudo-random (PCG64) or scrambled Sobol (seeded).
+
+    ``ray_range = (start, stop)``: rows start … stop−1 of those n only, bit for bit, without
+    drawing the others: PCG64 is advanced by 2·start draws (one 64-bit draw per float64),
+    the Sobol sequence fast-forwarded by start points.
+    """
     if sampling not in SAMPLINGS:
         raise ValueError(f"sampling must be one of {SAMPLINGS}, got {sampling!r}")
-    if n == 0:
+    start, stop = (0, n) if ray_range is None else (int(ray_range[0]), int(ray_range[1]))
+    if not 0 <= start <= stop <= n:
+        raise ValueError(f"ray_range must satisfy 0 <= start <= stop <= {n}, got {ray_range!r}")
+    m = stop - start
+    if m == 0:
         return np.zeros((0, 2))
     if sampling == "random":
-        return np.random.Generator(np.random.PCG64(seed)).random((n, 2))
+        bits = np.random.PCG64(seed)
+        if start:
+            bits.advance(2 * start)
+        return np.random.Generator(bits).random((m, 2))
     sobol = qmc.Sobol(d=2, scramble=True, seed=np.random.Generator(np.random.PCG64(seed)))
+    if start:
+        sobol.fast_forward(start)
     with warnings.catch_warnings():
         # Sobol's balance properties hold for powers of two; other n are still valid points.
         warnings.simplefilter("ignore", UserWarning)
-        u = sobol.random(n)
+        u = sobol.random(m)
     return np.minimum(u, np.nextafter(1.0, 0.0))

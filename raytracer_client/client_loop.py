@@ -6,6 +6,10 @@ state between surfaces except those settings, so a client that dies can be repla
 one, and the rays of surface ``step`` are drawn from the seed ``(seed, step)``: a replacement
 client reproduces the intensities bit for bit.
 
+A server with several clients sends each a share of a surface's rays (``surface.share``,
+``protocol.messages.RayShare``): the client traces those rays of the same draw and answers
+with that share's float64 tally, which any other client would have returned bit for bit.
+
 If the server goes silent for ``peer_timeout_s`` the client reconnects with exponential
 back-off (0.5 s, 1 s, 2 s, … capped at 8 s) up to ``max_retries`` times, then exits with a
 clear message. A surface it cannot trace is answered with ``error`` and the client keeps
@@ -87,8 +91,14 @@ def surface_seed(seed: int, step: int) -> int:
 
 
 def trace_surface(msg: Surface, settings: TracerSettings, optics) -> Intensity:
-    """Trace one surface message and build the answer (raises on an untraceable surface)."""
+    """Trace one surface message and build the answer (raises on an untraceable surface).
+
+    Without ``msg.share``: all ``settings.n_rays`` rays, float32 intensity (as ever). With it:
+    the share's rays only (:meth:`RayShare.ray_range`), float64 intensity, the share echoed.
+    """
     tri = decode_stl(msg.stl).astype(np.float64)
+    share = msg.ray_share  # ProtocolError naming surface.share.*
+    ray_range = None if share is None else share.ray_range(settings.n_rays)
     b = msg.beam_state  # ProtocolError naming the field; no defaults for the required ones
     beam = Beam(
         power_W=b.power_W,
@@ -105,14 +115,15 @@ def trace_surface(msg: Surface, settings: TracerSettings, optics) -> Intensity:
         tri, np.asarray(msg.temperature, dtype=np.float64), beam, optics,
         n_rays=settings.n_rays, max_reflections=settings.max_reflections,
         seed=surface_seed(settings.seed, msg.step), reflection=settings.reflection,
-        sampling=settings.sampling,
+        sampling=settings.sampling, ray_range=ray_range,
     )
     return Intensity(
         session_id=msg.session_id, step=msg.step,
         incident_W=float(res.incident_W), absorbed_W=float(res.absorbed_W),
         escaped_W=float(res.escaped_W), lost_W=float(res.lost_W),
         n_rays=int(res.n_rays), trace_s=time.perf_counter() - t0,
-        intensity=np.asarray(res.intensity, dtype=np.float32),
+        intensity=np.asarray(res.intensity, dtype=np.float32 if share is None else np.float64),
+        share=None if share is None else share.to_header(),
     )
 
 
@@ -175,7 +186,8 @@ def _raise_if_handshake_refused(ep: Endpoint, n_new: int) -> None:
 
 def _session(ep: Endpoint, name: str, peer_timeout_s: float, max_surfaces, served: int) -> dict:
     ep.send(Hello(role="raytracer", name=name,
-                  capabilities={"engine": "embree", "sampling": ["random", "sobol"]}))
+                  capabilities={"engine": "embree", "sampling": ["random", "sobol"],
+                                "shares": True}))
     settings = optics = session = None
     t_hello = time.monotonic()
     n_rejected = 0

@@ -373,6 +373,25 @@ def _check_mesh(triangles, temperature):
     return np.ascontiguousarray(tri), temp
 
 
+def _chunks(first: int, stop: int, n_rays: int):
+    """The chunks of rays first … stop−1 of n_rays: the grid of :data:`CHUNK_RAYS` of the
+    whole trace, cut at first and stop.
+
+    Returns starts (k,) int64 (relative to ``first``), sizes (k,) int64 and, per chunk, the
+    key of its Lambert stream after the seed: ``(1, c)`` for the whole chunk c of the whole
+    trace (the key it has there), ``(2, c, lo, hi)`` for the part lo … hi−1 of it.
+    """
+    c0, c1 = first // CHUNK_RAYS, (stop - 1) // CHUNK_RAYS
+    starts, sizes, keys = [], [], []
+    for c in range(c0, c1 + 1):
+        lo, hi = max(first, c * CHUNK_RAYS), min(stop, (c + 1) * CHUNK_RAYS)
+        whole = lo == c * CHUNK_RAYS and hi == min((c + 1) * CHUNK_RAYS, n_rays)
+        starts.append(lo - first)
+        sizes.append(hi - lo)
+        keys.append((1, c) if whole else (2, c, lo, hi))
+    return np.array(starts, dtype=np.int64), np.array(sizes, dtype=np.int64), keys
+
+
 def triangle_areas_normals(tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Areas (n,) float64 m² and unit normals (n, 3) float64 (right-hand rule; 0 if degenerate).
 
@@ -389,7 +408,8 @@ def triangle_areas_normals(tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def trace(triangles, temperature, beam: Beam, optics, *, n_rays: int, max_reflections: int = 50,
           seed: int = 0, reflection: str = "specular", sampling: str = "random",
           engine: str = "embree", min_power_fraction: float = 1e-6,
-          n_threads: int | None = None, _ray_log: list | None = None) -> TraceResult:
+          n_threads: int | None = None, ray_range: tuple[int, int] | None = None,
+          _ray_log: list | None = None) -> TraceResult:
     """Trace ``beam`` on a triangle mesh and tally the absorbed power per triangle.
 
     Parameters
@@ -409,6 +429,15 @@ def trace(triangles, temperature, beam: Beam, optics, *, n_rays: int, max_reflec
         and its remaining power is booked lost.
     n_threads : worker threads (default: the CPUs available to this process); each runs
         Embree and the bounce kernel on its chunks of rays. The result does not depend on it.
+    ray_range : (start, stop) with 0 <= start < stop <= n_rays, or None (all rays). Trace only
+        rays start … stop−1 of the n_rays (one share, ``protocol.messages.RayShare``): the
+        same rays, of P/n_rays each, as in the trace of all, and the chunks of
+        :data:`CHUNK_RAYS` are those of the whole trace cut at start and stop. A whole chunk
+        keeps its Lambert stream, so a share made of whole chunks follows its rays exactly as
+        the whole trace does (a cut chunk draws from its own stream, keyed by its bounds).
+        The shares of a partition sum to the whole trace: exactly in the rays, to rounding
+        in the tallies (specular, or chunk-aligned shares), within Monte-Carlo noise else.
+        ``incident_W`` is then (stop − start)·P/n_rays and ``n_rays`` stop − start.
     _ray_log : benchmark hook: if a list, the float32 (origins, directions) of every bounce's
         live rays are appended to it (``benchmarks/raytrace.py`` replays them on raw Embree).
 
@@ -433,6 +462,16 @@ def trace(triangles, temperature, beam: Beam, optics, *, n_rays: int, max_reflec
     power = float(beam.power_W)
     if n_rays < 0 or (n_rays == 0 and power > 0.0):
         raise ValueError(f"n_rays must be >= 1 for a beam with power, got {n_rays}")
+    if ray_range is None:
+        first, stop = 0, n_rays
+        incident = power
+    else:
+        first, stop = (int(x) for x in ray_range)
+        if not 0 <= first < stop <= n_rays:
+            raise ValueError(f"ray_range must satisfy 0 <= start < stop <= n_rays = {n_rays}, "
+                             f"got {tuple(ray_range)!r}")
+        incident = (power / n_rays) * (stop - first) if power > 0.0 else 0.0
+    m_rays = stop - first
     if n_threads is None:
         n_threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
 
@@ -451,7 +490,7 @@ def trace(triangles, temperature, beam: Beam, optics, *, n_rays: int, max_reflec
     engine_time = 0.0
 
     if power > 0.0 and prim_map.size == 0:
-        _kahan_add(stats, _ESC, power)  # nothing to hit: every ray leaves
+        _kahan_add(stats, _ESC, incident)  # nothing to hit: every ray leaves
     elif power > 0.0:
         centre = 0.5 * (tri.reshape(-1, 3).min(axis=0) + tri.reshape(-1, 3).max(axis=0))
         inv_scale = 1.0 / extent
@@ -463,21 +502,20 @@ def trace(triangles, temperature, beam: Beam, optics, *, n_rays: int, max_reflec
         pool = ThreadPoolExecutor(n_threads) if n_threads > 1 else None
         try:
             o, d = beam.sample(n_rays, seed=seed, sampling=sampling,
-                               start_offset=beam.start_offset_before(tri))
-            cur = [o, d, np.full(n_rays, power / n_rays), np.full(n_rays, -1, dtype=np.int64),
+                               start_offset=beam.start_offset_before(tri), ray_range=ray_range)
+            cur = [o, d, np.full(m_rays, power / n_rays), np.full(m_rays, -1, dtype=np.int64),
                    ((o - centre) * inv_scale).astype(np.float32), d.astype(np.float32)]
             nxt = [np.empty_like(x) for x in cur]
-            dep_tri = np.empty(n_rays, dtype=np.int64)
-            dep_w = np.empty(n_rays)
+            dep_tri = np.empty(m_rays, dtype=np.int64)
+            dep_w = np.empty(m_rays)
             # Fixed chunks, independent of the thread count: each keeps its rays in its own
             # slice of the buffers through all bounces, with its own Lambert random stream
             # and its own stats, so the result does not depend on n_threads.
-            starts = np.arange(0, n_rays, CHUNK_RAYS)
-            live = np.minimum(CHUNK_RAYS, n_rays - starts)
+            starts, live, streams = _chunks(first, stop, n_rays)
             n_chunks = len(starts)
             chunk_stats = np.zeros((n_chunks, 6))
             chunk_counts = np.zeros((n_chunks, 2), dtype=np.int64)
-            rngs = [np.random.Generator(np.random.PCG64([seed, 1, c])) for c in range(n_chunks)]
+            rngs = [np.random.Generator(np.random.PCG64([seed, *key])) for key in streams]
             w_cut = float(min_power_fraction) * power / n_rays
             lambert = reflection == "lambert"
             no_rand = np.zeros((0, 2))
@@ -533,13 +571,13 @@ def trace(triangles, temperature, beam: Beam, optics, *, n_rays: int, max_reflec
     return TraceResult(
         intensity=intensity,
         absorbed_per_triangle=absorbed_tri,
-        incident_W=power,
+        incident_W=incident,
         absorbed_W=float(math.fsum(absorbed_tri)),
         escaped_W=float(stats[_ESC]),
         lost_W=lost_cut + lost_trapped,
         lost_cutoff_W=lost_cut,
         lost_trapped_W=lost_trapped,
-        n_rays=n_rays,
+        n_rays=m_rays,
         n_zero_area=int(zero.sum()),
         n_segments=int(n_segments),
         n_hits=int(counts[_HITS]),

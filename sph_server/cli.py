@@ -1,6 +1,7 @@
 """Command lines of the server side (contracts in DESIGN.md).
 
-    keyhole run SCENE.toml --out DIR [--resume]   server + client on loopback, one command
+    keyhole run SCENE.toml --out DIR [--resume] [--tracers K]
+                                                  server + K clients on loopback, one command
     keyhole plot DIR                              (re)draw the plots of a finished run
     keyhole sweep SWEEP.toml --out DIR [--scheduler ADDR] [--workers N]
                                                   many runs on Dask (sph_server.sweep)
@@ -66,6 +67,8 @@ def server_main(argv: list[str] | None = None) -> int:
     ap.add_argument("--surface-timeout", type=float, default=300.0,
                     help="seconds a client may take to answer one surface, heartbeats or not; "
                          "then it is declared dead and replaceable (default %(default)s)")
+    _tracer_options(ap, "ray-tracer clients served at once; a hello beyond K replaces the "
+                        "client heard from least recently (default %(default)s)")
     ap.add_argument("--announce", action="store_true", help="JSON events on stdout (launcher)")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
@@ -88,7 +91,8 @@ def server_main(argv: list[str] | None = None) -> int:
             summary = replay(
                 args.replay, args.out, args.bind, allow_remote=args.allow_remote,
                 peer_timeout_s=args.peer_timeout, client_wait_s=args.client_wait,
-                surface_timeout_s=args.surface_timeout,
+                surface_timeout_s=args.surface_timeout, tracers=args.tracers,
+                shares=args.ray_shares,
                 on_listen=lambda addr: announce("listening", address=addr, needs_client=True),
             )
             announce("done", steps=summary["steps"])
@@ -100,6 +104,7 @@ def server_main(argv: list[str] | None = None) -> int:
                 checkpoint_wall_s=args.checkpoint_every,
                 allow_remote=args.allow_remote, peer_timeout_s=args.peer_timeout,
                 client_wait_s=args.client_wait, surface_timeout_s=args.surface_timeout,
+                tracers=args.tracers, ray_shares=args.ray_shares,
                 on_listen=lambda addr, needs: announce("listening", address=addr, needs_client=needs),
                 on_progress=lambda **kw: announce("progress", **kw),
             )
@@ -122,6 +127,8 @@ def keyhole_main(argv: list[str] | None = None) -> int:
     r.add_argument("scene")
     r.add_argument("--out", required=True)
     _run_folder_options(r)
+    _tracer_options(r, "ray-tracer clients to start on loopback, sharing each surface's rays "
+                       "(default %(default)s)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     p = sub.add_parser("plot", help="draw the plots of a run folder")
     p.add_argument("dir")
@@ -148,7 +155,8 @@ def keyhole_main(argv: list[str] | None = None) -> int:
             print(path)
         return 0
     return launch(args.scene, args.out, resume=args.resume, force=args.force,
-                  checkpoint_every=args.checkpoint_every, progress=not args.no_progress)
+                  checkpoint_every=args.checkpoint_every, progress=not args.no_progress,
+                  tracers=args.tracers, ray_shares=args.ray_shares)
 
 
 def _run_folder_options(ap) -> None:
@@ -160,6 +168,24 @@ def _run_folder_options(ap) -> None:
     ap.add_argument("--checkpoint-every", type=_seconds, default=None, metavar="SECONDS",
                     help="checkpoint every SECONDS of wall-clock time (0: off); default: the "
                          "scene's output.checkpoint_wall_s (60 s)")
+
+
+def _tracer_options(ap, tracers_help: str) -> None:
+    """--tracers K and --ray-shares S (DESIGN.md "Beyond one machine")."""
+    ap.add_argument("--tracers", type=_count, default=1, metavar="K", help=tracers_help)
+    ap.add_argument("--ray-shares", type=_count, default=None, metavar="S",
+                    help="split each surface's rays into S deterministic shares (default: K "
+                         "when K > 1, else none); the result depends on S, not on K")
+
+
+def _count(text: str) -> int:
+    try:
+        val = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if val < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {val}")
+    return val
 
 
 def _seconds(text: str) -> float:
@@ -215,10 +241,14 @@ def _wait(proc, stop, timeout_s: float | None = None):
 
 
 def launch(scene: str, out: str, *, resume: bool = False, force: bool = False,
-           checkpoint_every: float | None = None, progress: bool = True) -> int:
-    """Start ``sph-server`` and (if the scene has a laser) ``raytracer-client`` as two OS
-    processes on a free loopback port; draw one progress bar; forward Ctrl-C (and SIGTERM);
-    exit non-zero with the failing side's message when either fails.
+           checkpoint_every: float | None = None, progress: bool = True, tracers: int = 1,
+           ray_shares: int | None = None) -> int:
+    """Start ``sph-server`` and (if the scene has a laser) ``tracers`` × ``raytracer-client``
+    as OS processes on a free loopback port; draw one progress bar; forward Ctrl-C (and
+    SIGTERM); exit non-zero with the failing side's message when either fails.
+
+    With ``tracers`` K > 1 the server serves K clients at once and splits each surface's rays
+    into ``ray_shares`` shares (default K); any client that fails stops the run, as one does.
 
     The children run in their own sessions (a Ctrl-C in the terminal reaches only the
     launcher, which stops them in order), so the launcher watches both: a client that exits
@@ -243,6 +273,10 @@ def launch(scene: str, out: str, *, resume: bool = False, force: bool = False,
         cmd.append("--force")
     if checkpoint_every is not None:
         cmd += ["--checkpoint-every", repr(float(checkpoint_every))]
+    if tracers != 1:
+        cmd += ["--tracers", str(int(tracers))]
+    if ray_shares is not None:
+        cmd += ["--ray-shares", str(int(ray_shares))]
 
     signals: list[int] = []
 
@@ -259,7 +293,8 @@ def launch(scene: str, out: str, *, resume: bool = False, force: bool = False,
     server_err: deque = deque(maxlen=40)
     client_err: deque = deque(maxlen=40)
     lines: queue.Queue = queue.Queue()
-    server = client = bar = None
+    server = bar = None
+    clients: list = []
     rc_client = rc_server = None
     try:
         server = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -273,8 +308,9 @@ def launch(scene: str, out: str, *, resume: bool = False, force: bool = False,
                 line = ""
             if line is None:
                 break
-            if client is not None and rc_client is None and client.poll() not in (None, 0):
-                rc_client = client.returncode  # the tracer failed: the server would wait for ever
+            failed = [c for c in clients if c.poll() not in (None, 0)]
+            if failed and rc_client is None:
+                rc_client = failed[0].returncode  # a tracer failed: the server would wait for ever
                 _stop(server, signal.SIGTERM, hurry=interrupted)
                 break
             if not line:
@@ -283,38 +319,46 @@ def launch(scene: str, out: str, *, resume: bool = False, force: bool = False,
                 ev = json.loads(line)
             except json.JSONDecodeError:
                 continue
-            if ev.get("event") == "listening" and ev.get("needs_client") and client is None:
-                client = subprocess.Popen(
-                    [sys.executable, "-m", "raytracer_client", "--connect", ev["address"]],
-                    stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env,
-                    start_new_session=True)
-                threading.Thread(target=_tail_reader, args=(client.stderr, client_err), daemon=True).start()
+            if ev.get("event") == "listening" and ev.get("needs_client") and not clients:
+                for i in range(int(tracers)):
+                    name = ["--name", f"tracer-{i + 1}-of-{int(tracers)}"] if tracers > 1 else []
+                    client = subprocess.Popen(
+                        [sys.executable, "-m", "raytracer_client", "--connect", ev["address"], *name],
+                        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env,
+                        start_new_session=True)
+                    clients.append(client)
+                    threading.Thread(target=_tail_reader, args=(client.stderr, client_err),
+                                     daemon=True).start()
             elif ev.get("event") == "progress":
                 bar = _update_bar(bar, ev, progress)
         if not interrupted():
             rc_server = _wait(server, interrupted)
-        if not interrupted() and client is not None and rc_client is None:
+        if not interrupted() and clients and rc_client is None:
             if rc_server != 0:  # the server failed on its own: its message is the one to show
-                _stop(client, hurry=interrupted)
-            else:  # the server said bye: the client ends by itself
-                rc_client = _wait(client, interrupted, timeout_s=30)
-                if rc_client is None and not interrupted():
-                    client.kill()
-                    rc_client = client.wait(timeout=30)
+                for client in clients:
+                    _stop(client, hurry=interrupted)
+            else:  # the server said bye: the clients end by themselves
+                for client in clients:
+                    rc = _wait(client, interrupted, timeout_s=30)
+                    if rc is None and not interrupted():
+                        client.kill()
+                        rc = client.wait(timeout=30)
+                    if rc not in (None, 0) and rc_client is None:
+                        rc_client = rc
         if interrupted():
             raise KeyboardInterrupt
     except KeyboardInterrupt:  # a signal came (or, off the main thread, a real Ctrl-C)
-        for proc in (server, client):
+        for proc in (server, *clients):
             if proc is not None and proc.poll() is None:
                 proc.send_signal(signal.SIGINT)
-        for proc in (server, client):
+        for proc in (server, *clients):
             _stop(proc, hurry=lambda: len(signals) > 1)
         print("keyhole: interrupted", file=sys.stderr)
         return 130
     finally:
         if bar is not None:
             bar.close()
-        for proc in (server, client):  # never leave a child behind, whatever happened
+        for proc in (server, *clients):  # never leave a child behind, whatever happened
             if proc is not None and proc.poll() is None:
                 proc.kill()
                 proc.wait(timeout=30)

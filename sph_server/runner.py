@@ -61,12 +61,14 @@ from sph_server.symmetry import full_body_images, multiplicity, plane_axes
 
 def run(scene_path, out_dir, *, endpoint="tcp://127.0.0.1:5555", resume=False, force=False,
         checkpoint_wall_s=None, allow_remote=False, peer_timeout_s=30.0, client_wait_s=600.0,
-        surface_timeout_s=300.0, on_listen=None, on_progress=None) -> dict:
+        surface_timeout_s=300.0, on_listen=None, on_progress=None, tracers=1,
+        ray_shares=None) -> dict:
     """Run ``scene_path`` into ``out_dir``; returns the summary (also ``summary.json``).
 
     ``resume`` continues the run of this scene in ``out_dir``, ``force`` replaces the run it
     holds (``sph_server.output.RunFolder``); ``checkpoint_wall_s`` overrides the scene's
-    ``output.checkpoint_wall_s``."""
+    ``output.checkpoint_wall_s``; ``tracers`` and ``ray_shares`` go to the ExchangeServer
+    (K clients at once, S shares of each surface's rays)."""
     scene = load_scene(scene_path)
     ph = scene.physics
     if scene.sections.get("laser") is None and not (ph.phase_change or ph.surface_tension):
@@ -81,7 +83,8 @@ def run(scene_path, out_dir, *, endpoint="tcp://127.0.0.1:5555", resume=False, f
     if run_.laser is not None:
         server = ExchangeServer(run_.welcome(), endpoint, allow_remote=allow_remote,
                                 peer_timeout_s=peer_timeout_s, client_wait_s=client_wait_s,
-                                surface_timeout_s=surface_timeout_s)
+                                surface_timeout_s=surface_timeout_s, tracers=tracers,
+                                shares=ray_shares)
         if on_listen is not None:
             on_listen(server.address, True)
     elif on_listen is not None:
