@@ -13,7 +13,9 @@ clients' start, numba cache load) and then ``--repeat`` timed ones. Reported per
   share, as each client measured its ``trace`` call: Embree scene build, sampling, bounces);
 - transport: wall − critical trace — encoding, ZeroMQ over loopback, decoding and checking
   the surface and the answers, and the server's summing; what K clients cost beyond tracing;
-- codec: encode + decode of one surface and one answer in this process, for scale.
+- codec: encode + decode of one surface and one answer in this process, for scale;
+- fixed cost: one ``trace`` of 1 000 rays on the same mesh in this process (best of 3) —
+  what every share pays whatever its rays (mesh checks, areas, optics, Embree scene build).
 
 It also checks that (1, 2) and (2, 2) give the same intensities bit for bit (same S).
 
@@ -77,6 +79,23 @@ def codec_seconds(stl: bytes, temperature: np.ndarray, n: int, share: dict | Non
         best[name] = min(times)
         best[name + "_bytes"] = sum(len(bytes(f)) for f in encode(msg))
     return best
+
+
+def fixed_cost_s(tri: np.ndarray, temperature: np.ndarray) -> float:
+    """Best of 3 wall times of a 1 000-ray trace on ``tri`` (after one to load the caches)."""
+    from raytracer_client.beam import Beam
+    from raytracer_client.optics import OpticsTable
+    from raytracer_client.tracer import trace
+
+    table, beam = OpticsTable.builtin("iron"), Beam(BEAM["power_W"], BEAM["spot_diameter_m"])
+    temp = temperature.astype(np.float64)
+    trace(tri, temp, beam, table, n_rays=1000)
+    times = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        trace(tri, temp, beam, table, n_rays=1000, max_reflections=50)
+        times.append(time.perf_counter() - t0)
+    return min(times)
 
 
 def run_config(k: int, shares: int | None, stl, temperature, n_rays: int, repeat: int,
@@ -152,6 +171,7 @@ def main(argv=None) -> int:
     load_before = _uptime()
     print(f"{n} triangles, {args.rays} rays; {load_before}", flush=True)
     results = [run_config(k, s, stl, temperature, args.rays, args.repeat, args.pin) for k, s in configs]
+    fixed = fixed_cost_s(tri, temperature)
     load_after = _uptime()
     same = {}
     for a in results:
@@ -173,6 +193,7 @@ def main(argv=None) -> int:
     for key, value in codec.items():
         print(f"codec {key}: surface {value['surface_bytes']} B encode+decode {1e3 * value['surface']:.1f} ms; "
               f"answer {value['intensity_bytes']} B {1e3 * value['intensity']:.1f} ms")
+    print(f"fixed cost of one trace (1000 rays, this mesh, in process, best of 3): {fixed:.2f} s")
     for key, value in same.items():
         print(f"bitwise equal intensities, {key}: {value}")
     if args.json:
@@ -180,7 +201,7 @@ def main(argv=None) -> int:
                "load_before": load_before,
                "load_after": load_after, "cpus": os.cpu_count(), "machine": platform.machine(),
                "results": [{k: v for k, v in r.items() if k != "_intensities"} for r in results],
-               "codec": codec, "bitwise_equal": same}
+               "codec": codec, "fixed_cost_s": fixed, "bitwise_equal": same}
         Path(args.json).write_text(json.dumps(out, indent=2))
     return 0 if all(same.values()) else 1
 
