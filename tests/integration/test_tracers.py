@@ -187,6 +187,34 @@ def test_a_client_socket_closed_mid_share_has_its_share_reissued_and_the_result_
             t.join(20)
 
 
+def test_a_share_not_answered_in_time_goes_to_a_live_client_and_the_result_is_the_same():
+    S = 2
+    reference = _serve(1, S, steps=(4,))[0]
+    srv = _server(tracers=2, shares=S, peer_timeout_s=30.0, surface_timeout_s=1.0)
+    out = {}
+    th = threading.Thread(target=lambda: out.update(r=srv.exchange(4, 4e-4, STL, TEMPERATURE, BEAM)),
+                          daemon=True)
+    stuck = _raw_dealer(srv.address)
+    live = None
+    try:
+        stuck.send_multipart(encode(Hello(role="raytracer", name="stuck", capabilities={"shares": True})))
+        th.start()
+        assert isinstance(_recv(stuck), Welcome)
+        assert _recv(stuck).share == {"index": 0, "count": S}
+        live = _client_threads(srv.address, 1)
+        err = _recv(stuck)  # holds share 0 and never answers
+        assert err.TYPE == "error" and err.code == "surface_timeout"
+        assert "surface 4 share 0/2 not answered within 1 s" in err.message
+        th.join(60)
+        res = out["r"]
+        assert _same(res, reference) and res.share_clients == ("t0", "t0") and res.reissued == 1
+    finally:
+        srv.close()
+        stuck.close()
+        for t in live or ():
+            t.join(20)
+
+
 def test_a_client_process_killed_mid_share_has_its_share_reissued_and_the_result_is_the_same(tmp_path):
     S = 4
     welcome = dict(WELCOME, tracer=dict(WELCOME["tracer"], n_rays=800_000))  # ~0.3 s a share
