@@ -315,7 +315,7 @@ class ExchangeServer:
                     if self.endpoint.peer_age(s.peer) > self.peer_timeout_s:
                         log.warning("client %r silent for %.1f s: declared dead; %s pending",
                                     s.peer, self.endpoint.peer_age(s.peer),
-                                    "surface %d" % step if s.part is None else self._what(s.part))
+                                    f"surface {step}" if s.part is None else self._what(s.part))
                         self._drop(s)
                 for s in list(self.sessions.values()):
                     sent = p.delivered.get((s.session_id, s.part))
