@@ -34,6 +34,7 @@ import numpy as np
 from numba import njit
 
 from sph_server.kernels import kernel_w
+from sph_server.particles import HEAT_FIXED, HEAT_FREE
 from sph_server.wcsph import tait_density
 
 
@@ -197,7 +198,7 @@ def wall_temperatures(x, m, rho, T, heat_bc, nbr_start, nbr_idx, h, kernel, sigm
     r2max = 4.0 * h * h
     for i in range(n):
         out_T[i] = T[i]
-        if heat_bc[i] != 1:  # HEAT_FIXED
+        if heat_bc[i] != HEAT_FIXED:
             continue
         wsum = 0.0
         tsum = 0.0
@@ -207,7 +208,7 @@ def wall_temperatures(x, m, rho, T, heat_bc, nbr_start, nbr_idx, h, kernel, sigm
         rmin2 = r2max
         for kk in range(nbr_start[i], nbr_start[i + 1]):
             j = nbr_idx[kk]
-            if heat_bc[j] != 0:  # HEAT_FREE
+            if heat_bc[j] != HEAT_FREE:
                 continue
             xji0 = x[j, 0] - x[i, 0]
             xji1 = x[j, 1] - x[i, 1]

@@ -77,24 +77,15 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from sph_server.enthalpy import conductivity, heat_capacity, temperature_from_enthalpy
 from sph_server.kernels import kernel_dw_over_r
-from sph_server.particles import HEAT_ADIABATIC, HEAT_FIXED, HEAT_FREE  # noqa: F401
+from sph_server.particles import HEAT_ADIABATIC, HEAT_FREE
 
 #: eta^2 / h^2 in the conduction term.  It only guards r -> 0 (particles never coincide
 #: on a lattice); the 0.01 customary for artificial viscosity would bias the nearest
 #: neighbours' flux by eta^2/dx^2 = 1.7 % at h = 1.3 dx, an error that does not fall
 #: with resolution (measured: the Gaussian-pulse error then stalls at 0.12 %).
 HEAT_ETA2 = 1e-4
-
-try:  # the enthalpy-temperature relation belongs to the phase-change work
-    from sph_server.enthalpy import conductivity as _conductivity
-    from sph_server.enthalpy import heat_capacity as _heat_capacity
-    from sph_server.enthalpy import temperature_from_enthalpy as _temperature_from_enthalpy
-
-    HAVE_ENTHALPY = True
-except ImportError:  # pragma: no cover - only before sph_server.enthalpy exists
-    HAVE_ENTHALPY = False
-
 
 @njit(cache=True)
 def heat_pair(m_j, rho_i, rho_j, k_i, k_j, T_i, T_j, F, r2, eta2):
@@ -114,15 +105,6 @@ def heat_pair(m_j, rho_i, rho_j, k_i, k_j, T_i, T_j, F, r2, eta2):
 #: whose plane they use), up to 0.15 in a bulk lattice shaken by +-0.1 dx.  A spurious plane
 #: is harmless: its a >= 2h puts every mirror beyond the support.
 PLANE_GRAD_MIN = 0.2
-
-
-@njit(cache=True)
-def pair_normalisation(norm_c, heat_bc, i, j):
-    """Weight of pair (i, j) under :func:`laplacian_normalisation`: (c_i + c_j)/2 between free
-    particles (symmetric, so the flux stays antisymmetric), c_i towards a fixed particle."""
-    if heat_bc[j] == HEAT_FREE:
-        return 0.5 * (norm_c[i] + norm_c[j])
-    return norm_c[i]
 
 
 @njit(cache=True)
@@ -161,26 +143,17 @@ def mirror_depths(x, i, j, plane_n, plane_d, dim):
         q2 = 0.0
         if dim == 3:
             q2 = 0.5 * (x[i, 2] + di * plane_n[i, 2] + x[j, 2] + dj * plane_n[j, 2])
-    else:
-        # the one with a plane (two branches: i and j may be of different int types)
-        if di > 0.0:
-            n0 = plane_n[i, 0]
-            n1 = plane_n[i, 1]
-            q0 = x[i, 0] + di * n0
-            q1 = x[i, 1] + di * n1
-            q2 = 0.0
-            if dim == 3:
-                n2 = plane_n[i, 2]
-                q2 = x[i, 2] + di * n2
-        else:
-            n0 = plane_n[j, 0]
-            n1 = plane_n[j, 1]
-            q0 = x[j, 0] + dj * n0
-            q1 = x[j, 1] + dj * n1
-            q2 = 0.0
-            if dim == 3:
-                n2 = plane_n[j, 2]
-                q2 = x[j, 2] + dj * n2
+    else:  # the one with a plane
+        p = np.int64(i) if di > 0.0 else np.int64(j)
+        dp = plane_d[p]
+        n0 = plane_n[p, 0]
+        n1 = plane_n[p, 1]
+        q0 = x[p, 0] + dp * n0
+        q1 = x[p, 1] + dp * n1
+        q2 = 0.0
+        if dim == 3:
+            n2 = plane_n[p, 2]
+            q2 = x[p, 2] + dp * n2
     ai = (q0 - x[i, 0]) * n0 + (q1 - x[i, 1]) * n1
     aj = (q0 - x[j, 0]) * n0 + (q1 - x[j, 1]) * n1
     if dim == 3:
@@ -329,6 +302,32 @@ def laplacian_normalisation(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr
             out_c[i] = dim / tr
 
 
+@njit(cache=True)
+def conduction_pair(x, m, rho, T, k, heat_bc, plane_n, plane_d, norm_c, i, j, F, r2, surf_i,
+                    c_i, mirror, normalise, eta2, r2max, h, kernel, sigma, dim):
+    """Pair (i, j)'s contribution to dh_i/dt (W/kg) for a free i and a conducting j (free or
+    fixed): the [CM99] term, plus the mirror term times f where the pair has a surface
+    plane (``mirror``: planes given; ``surf_i``: i has one), weighted (c_i + c_j)/2 between
+    free particles and c_i towards a fixed one (``normalise``: ``norm_c`` given).  Shared by
+    :func:`heat_rates` and ``sph_server.wcsph.fluid_rates``.
+
+    ``F = (1/r) dW/dr`` at ``r2`` (m^2) < ``r2max``; ``eta2`` (m^2); other arguments as
+    :func:`heat_rates`.
+    """
+    q = heat_pair(m[j], rho[i], rho[j], k[i], k[j], T[i], T[j], F, r2, eta2)
+    if heat_bc[j] == HEAT_FREE:
+        if surf_i or (mirror and plane_d[j] > 0.0):
+            rm2, f = mirror_pair(x, m, rho, i, j, plane_n, plane_d, r2, dim)
+            if 0.0 < rm2 < r2max:
+                Fm = kernel_dw_over_r(rm2 ** 0.5, h, sigma, kernel)
+                q += f * heat_pair(m[j], rho[i], rho[j], k[i], k[j], T[i], T[j], Fm, rm2, eta2)
+        if normalise:
+            q *= 0.5 * (c_i + norm_c[j])
+    elif normalise:
+        q *= c_i
+    return q
+
+
 @njit(cache=True, parallel=True)
 def heat_rates(x, m, rho, T, k, heat_bc, plane_n, plane_d, norm_c, nbr_start, nbr_idx, h,
                kernel, sigma, out_dh):
@@ -373,46 +372,26 @@ def heat_rates(x, m, rho, T, k, heat_bc, plane_n, plane_d, norm_c, nbr_start, nb
             if r2 >= r2max:
                 continue
             F = kernel_dw_over_r(r2 ** 0.5, h, sigma, kernel)
-            q = heat_pair(m[j], rho[i], rho[j], k[i], k[j], T[i], T[j], F, r2, eta2)
-            if heat_bc[j] == HEAT_FREE:
-                if (surf_i or (mirror and plane_d[j] > 0.0)):
-                    rm2, f = mirror_pair(x, m, rho, i, j, plane_n, plane_d, r2, dim)
-                    if 0.0 < rm2 < r2max:
-                        Fm = kernel_dw_over_r(rm2 ** 0.5, h, sigma, kernel)
-                        q += f * heat_pair(m[j], rho[i], rho[j], k[i], k[j], T[i], T[j], Fm,
-                                           rm2, eta2)
-                if normalise:
-                    q *= 0.5 * (c_i + norm_c[j])   # pair_normalisation, inlined
-            elif normalise:
-                q *= c_i
-            acc += q
+            acc += conduction_pair(x, m, rho, T, k, heat_bc, plane_n, plane_d, norm_c, i, j,
+                                   F, r2, surf_i, c_i, mirror, normalise, eta2, r2max, h,
+                                   kernel, sigma, dim)
         out_dh[i] = acc
 
 
-if HAVE_ENTHALPY:
+@njit(cache=True, parallel=True)
+def thermal_fields(h, material, params_table, out_T, out_k, out_c):
+    """T(h), k(T), c(T) of every particle through ``sph_server.enthalpy``.
 
-    @njit(cache=True, parallel=True)
-    def thermal_fields(h, material, params_table, out_T, out_k, out_c):
-        """T(h), k(T), c(T) of every particle through ``sph_server.enthalpy``.
-
-        h : (n,) float64 J/kg;  material : (n,) int8 index into params_table;
-        params_table : (n_materials, N_THERMO) float64 (rows from ``thermo_params``);
-        out_T : (n,) K;  out_k : (n,) W/(m K);  out_c : (n,) J/(kg K).
-        """
-        for i in prange(h.shape[0]):
-            prm = params_table[material[i]]
-            Ti = _temperature_from_enthalpy(h[i], prm)
-            out_T[i] = Ti
-            out_k[i] = _conductivity(Ti, prm)
-            out_c[i] = _heat_capacity(Ti, prm)
-
-else:  # pragma: no cover
-
-    def thermal_fields(h, material, params_table, out_T, out_k, out_c):
-        raise ImportError(
-            "heat conduction needs sph_server.enthalpy (temperature_from_enthalpy, "
-            "conductivity, heat_capacity), which is not installed yet"
-        )
+    h : (n,) float64 J/kg;  material : (n,) int8 index into params_table;
+    params_table : (n_materials, N_THERMO) float64 (rows from ``thermo_params``);
+    out_T : (n,) K;  out_k : (n,) W/(m K);  out_c : (n,) J/(kg K).
+    """
+    for i in prange(h.shape[0]):
+        prm = params_table[material[i]]
+        Ti = temperature_from_enthalpy(h[i], prm)
+        out_T[i] = Ti
+        out_k[i] = conductivity(Ti, prm)
+        out_c[i] = heat_capacity(Ti, prm)
 
 
 def diffusion_dt(h, rho, k, c, heat_bc, zeta):
