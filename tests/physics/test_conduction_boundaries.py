@@ -17,9 +17,13 @@ rho = 7874 kg/m^3, c = 830 J/(kg K)), h = 1.3 dx, the solver's defaults.
     which at the centre of the surface is closed:
     ``T(0, 0, t) - T0 = sqrt(2) P / (pi^(3/2) k w) arctan(sqrt(8 alpha t) / w)`` (steady
     limit ``P / (sqrt(2 pi) k w)``, the classic ``P/(sqrt(pi) k a)`` for the 1/e radius
-    ``a = w/sqrt(2)``).  The flux goes into the top layer of particles as
-    ``q(x_i, y_i) dx^2 / m_i`` W/kg; the error is that of the four particles next to the axis
-    against the exact T at their own (r, z).
+    ``a = w/sqrt(2)``).  The flux goes into the top layer of particles: each gets the power
+    that crosses its own face of the surface, ``int_face q dA / m_i`` W/kg (``flux="face"``,
+    :func:`beam_face_flux`; the ray tracer's deposit is likewise the power absorbed on an
+    area), or the midpoint value ``q(x_i, y_i) dx^2 / m_i`` (``flux="point"``), whose
+    quadrature error at w/dx = 5 puts 1.3 % more power into the particles next to the axis
+    and makes the surface there 0.9 % hotter in both SPH and FV.  The error is that of the four
+    particles next to the axis against the exact T at their own (r, z).
 (b) A hot square block touching the free (insulated) surface of a 2D body: with its image
     above the surface it is a block of twice the height in an infinite medium,
     ``T - T0 = dT X(x) Z(z)``, ``X = (erf((a - x)/(2 sqrt(alpha t))) + erf((a + x)/(2
@@ -76,6 +80,23 @@ def beam_exact(r, z, t, P=BEAM_P, w=BEAM_W):
     return P / (RHO * C) * val
 
 
+def beam_face_flux(x, y, dx, P=BEAM_P, w=BEAM_W):
+    """Mean beam flux (W/m^2) over the surface face [x +- dx/2] x [y +- dx/2]: the integral of
+    ``q = 2P/(pi w^2) exp(-2 (x^2 + y^2)/w^2)`` over the face, per axis
+    ``int exp(-2 u^2/w^2) du = w sqrt(pi/8) erf(sqrt(2) u / w)``, divided by dx^2."""
+    s = math.sqrt(2.0) / w
+
+    def mean_1d(u):
+        return (erf(s * (u + 0.5 * dx)) - erf(s * (u - 0.5 * dx))) * math.sqrt(math.pi) / (2.0 * s * dx)
+
+    return 2.0 * P / (math.pi * w * w) * mean_1d(x) * mean_1d(y)
+
+
+def beam_point_flux(x, y, P=BEAM_P, w=BEAM_W):
+    """The beam flux q(x, y) (W/m^2) at a point."""
+    return 2.0 * P / (math.pi * w ** 2) * np.exp(-2.0 * (x ** 2 + y ** 2) / w ** 2)
+
+
 def beam_exact_centre(t, P=BEAM_P, w=BEAM_W):
     """Closed form of :func:`beam_exact` at r = z = 0 (module docstring)."""
     return math.sqrt(2.0) * P / (math.pi ** 1.5 * K * w) * math.atan(math.sqrt(8 * ALPHA * t) / w)
@@ -100,9 +121,20 @@ def _conduction_scene(dim, dx, lower, upper, t_end, conduction):
     })
 
 
-def sph_gaussian_beam(w_over_dx, conduction="corrected", t_end=BEAM_T_END):
+def beam_flux(x, y, dx, flux):
+    """The flux (W/m^2) the face at (x, y) takes in: ``flux`` "face" (its mean over the face)
+    or "point" (the value at (x, y))."""
+    if flux == "face":
+        return beam_face_flux(x, y, dx)
+    if flux == "point":
+        return beam_point_flux(x, y)
+    raise ValueError(f"flux must be 'face' or 'point', got {flux!r}")
+
+
+def sph_gaussian_beam(w_over_dx, conduction="corrected", t_end=BEAM_T_END, flux="face"):
     """Run (a) at dx = w / w_over_dx.  Returns (relative error, wall s, particles, sim) with the
-    error ``(T_sph - T_exact) / (T_exact - T0)`` of the four particles next to the axis."""
+    error ``(T_sph - T_exact) / (T_exact - T0)`` of the four particles next to the axis;
+    ``flux`` as :func:`beam_flux`."""
     dx = BEAM_W / w_over_dx
     half = round(BEAM_HALF / dx) * dx
     sim = Simulation.from_scene(_conduction_scene(
@@ -110,8 +142,8 @@ def sph_gaussian_beam(w_over_dx, conduction="corrected", t_end=BEAM_T_END):
     p = sim.particles
     top = p.x[:, 2] > -dx
     r2 = p.x[:, 0] ** 2 + p.x[:, 1] ** 2
-    flux = 2.0 * BEAM_P / (math.pi * BEAM_W ** 2) * np.exp(-2.0 * r2 / BEAM_W ** 2)
-    sim.set_heat_source(np.where(top, flux * dx * dx / p.m, 0.0))
+    q = beam_flux(p.x[:, 0], p.x[:, 1], dx, flux)
+    sim.set_heat_source(np.where(top, q * dx * dx / p.m, 0.0))
     t0 = time.perf_counter()
     sim.advance_to(t_end)
     wall = time.perf_counter() - t0
@@ -122,16 +154,16 @@ def sph_gaussian_beam(w_over_dx, conduction="corrected", t_end=BEAM_T_END):
     return err, wall, p.n, sim
 
 
-def fv_gaussian_beam(w_over_dx, t_end=BEAM_T_END):
+def fv_gaussian_beam(w_over_dx, t_end=BEAM_T_END, flux="face"):
     """(a) by second-order finite volumes on the same lattice: cells of dx^3, 7-point fluxes
-    k (T_b - T_a)/dx, zero flux on every face of the box, the beam's q(x, y) dx^2 into the
-    top cells, Heun steps of 0.1 dx^2/alpha.  Returns the relative error as
-    :func:`sph_gaussian_beam`."""
+    k (T_b - T_a)/dx, zero flux on every face of the box, the beam's flux (:func:`beam_flux`)
+    times dx^2 into the top cells, Heun steps of 0.1 dx^2/alpha.  Returns the relative error
+    as :func:`sph_gaussian_beam`."""
     dx = BEAM_W / w_over_dx
     nh = int(round(BEAM_HALF / dx))
     c = (np.arange(2 * nh) - nh + 0.5) * dx
     X, Y = np.meshgrid(c, c, indexing="ij")
-    q = 2.0 * BEAM_P / (math.pi * BEAM_W ** 2) * np.exp(-2.0 * (X ** 2 + Y ** 2) / BEAM_W ** 2)
+    q = beam_flux(X, Y, dx, flux)
     src = np.zeros((2 * nh, 2 * nh, nh))   # index 0 in z is the top layer
     src[:, :, 0] = q / (RHO * C * dx)      # K/s
     T = np.zeros_like(src)
@@ -237,20 +269,51 @@ def test_beam_reference_closed_form_and_quadrature_agree():
     grad = (beam_exact(0.0, 0.0, BEAM_T_END) - beam_exact(0.0, d, BEAM_T_END)) / d
     assert K * grad == pytest.approx(2 * BEAM_P / (math.pi * BEAM_W ** 2), rel=1e-2)
     assert beam_exact(0.0, 5e-5, BEAM_T_END) < beam_exact(0.0, 1e-5, BEAM_T_END)
+    # the face fluxes of a lattice carry the beam's power; their mean tends to the point value
+    dx = BEAM_W / 5.0
+    c = (np.arange(-40, 40) + 0.5) * dx
+    X, Y = np.meshgrid(c, c, indexing="ij")
+    assert float(np.sum(beam_face_flux(X, Y, dx))) * dx * dx == pytest.approx(BEAM_P, rel=1e-12)
+    for x, y in ((0.5 * dx, 0.5 * dx), (1.5 * dx, 0.5 * dx), (2.5 * dx, 1.5 * dx)):
+        assert beam_face_flux(x, y, 1e-3 * dx) == pytest.approx(beam_point_flux(x, y), rel=1e-7)
+    # near the axis the face mean lies below the midpoint value (the Gaussian is concave there)
+    assert beam_face_flux(0.5 * dx, 0.5 * dx, dx) == pytest.approx(
+        0.9873 * beam_point_flux(0.5 * dx, 0.5 * dx), rel=1e-4)
+
+
+@pytest.mark.validation
+def test_gaussian_beam_face_flux_surface_temperature_coarse():
+    """(a), each surface particle taking the power through its face, at w/dx = 5 and 6.67
+    (13 500 and 32 000 particles).  Measured: +2.31 % and +1.36 % (order 1.85), FV +0.06 %
+    and -0.02 %.  Asked (issue 13): within 3 % at both and an observed order >= 1.5; and the
+    FV solution within 0.2 % at both, which checks the exact solution, the deposit and the
+    comparison at the particle centres.  What the SPH sum keeps is its kernel's truncation
+    error in the bulk (docs/work_precision.md)."""
+    res = {}
+    for wdx in (5.0, 20.0 / 3.0):
+        err, wall, n, sim = sph_gaussian_beam(wdx, flux="face")
+        fv = fv_gaussian_beam(wdx, flux="face")
+        res[wdx] = err
+        print(f"beam (face flux) w/dx = {wdx:.2f}: SPH corrected {err:+.3%} ({n} particles, "
+              f"{wall:.1f} s), FV {fv:+.3%}")
+        assert abs(fv) < 0.002
+        assert abs(err) < 0.03
+    order = math.log(abs(res[5.0] / res[20.0 / 3.0])) / math.log(4.0 / 3.0)
+    print("observed order", order)
+    assert order > 1.5
 
 
 @pytest.mark.validation
 def test_gaussian_beam_surface_temperature_coarse():
-    """(a) at w/dx = 5 and 6.67 (13 500 and 32 000 particles).  Measured: +3.26 % and
-    +1.89 % (order 1.9; FV +0.96 % and +0.50 %), the plain [CM99] sum +12.3 % at w/dx = 5.
-    Asked: within 3 % at w/dx = 6.67, at most 4.5 times the FV error (the SPH sum's own
-    truncation error, its kernel spanning 2.6 dx against the FV stencil's dx, is what is
-    left: 3.4-3.8 times at these resolutions; the plain sum is 12.8 times), and an observed
-    order >= 1.5."""
+    """(a) with the midpoint flux q(x_i, y_i) dx^2 at w/dx = 5 and 6.67 (13 500 and 32 000
+    particles).  Measured: +3.26 % and +1.89 % (order 1.9; FV +0.96 % and +0.50 %), the
+    plain [CM99] sum +12.3 % at w/dx = 5.  Asked: within 3 % at w/dx = 6.67, at most 4.5
+    times the FV error (3.4-3.8 times at these resolutions; the plain sum is 12.8 times),
+    and an observed order >= 1.5."""
     res = {}
     for wdx in (5.0, 20.0 / 3.0):
-        err, wall, n, sim = sph_gaussian_beam(wdx)
-        fv = fv_gaussian_beam(wdx)
+        err, wall, n, sim = sph_gaussian_beam(wdx, flux="point")
+        fv = fv_gaussian_beam(wdx, flux="point")
         res[wdx] = err
         print(f"beam w/dx = {wdx:.2f}: SPH corrected {err:+.3%} ({n} particles, {wall:.1f} s), "
               f"FV {fv:+.3%}")
@@ -259,7 +322,7 @@ def test_gaussian_beam_surface_temperature_coarse():
     order = math.log(abs(res[5.0] / res[20.0 / 3.0])) / math.log(4.0 / 3.0)
     print("observed order", order)
     assert order > 1.5
-    old, *_ = sph_gaussian_beam(5.0, "cleary_monaghan")
+    old, *_ = sph_gaussian_beam(5.0, "cleary_monaghan", flux="point")
     print(f"beam w/dx = 5: SPH cleary_monaghan {old:+.3%}")
     assert old > 0.08
 
