@@ -111,11 +111,11 @@ def block_exact(x, z, t, a, b, dT):
 
 
 # ---------------------------------------------------------------------- scenes
-def _conduction_scene(dim, dx, lower, upper, t_end, conduction):
+def _conduction_scene(dim, dx, lower, upper, t_end, conduction, h_over_dx=1.3):
     return scene_from_dict({
         "name": "conduction_boundaries", "dim": dim, "end_time": t_end, "material": MATERIAL,
         "physics": {"fluid": False, "heat_conduction": True, "gravity": False},
-        "solver": {"dx": dx, "conduction": conduction},
+        "solver": {"dx": dx, "conduction": conduction, "h_over_dx": h_over_dx},
         "box": [{"kind": "solid", "lower": list(lower), "upper": list(upper),
                  "temperature": T0}],
     })
@@ -131,14 +131,15 @@ def beam_flux(x, y, dx, flux):
     raise ValueError(f"flux must be 'face' or 'point', got {flux!r}")
 
 
-def sph_gaussian_beam(w_over_dx, conduction="corrected", t_end=BEAM_T_END, flux="face"):
+def sph_gaussian_beam(w_over_dx, conduction="corrected", t_end=BEAM_T_END, flux="face",
+                      h_over_dx=1.3):
     """Run (a) at dx = w / w_over_dx.  Returns (relative error, wall s, particles, sim) with the
     error ``(T_sph - T_exact) / (T_exact - T0)`` of the four particles next to the axis;
     ``flux`` as :func:`beam_flux`."""
     dx = BEAM_W / w_over_dx
     half = round(BEAM_HALF / dx) * dx
     sim = Simulation.from_scene(_conduction_scene(
-        3, dx, (-half, -half, -half), (half, half, 0.0), t_end, conduction))
+        3, dx, (-half, -half, -half), (half, half, 0.0), t_end, conduction, h_over_dx))
     p = sim.particles
     top = p.x[:, 2] > -dx
     r2 = p.x[:, 0] ** 2 + p.x[:, 1] ** 2
@@ -154,11 +155,28 @@ def sph_gaussian_beam(w_over_dx, conduction="corrected", t_end=BEAM_T_END, flux=
     return err, wall, p.n, sim
 
 
-def fv_gaussian_beam(w_over_dx, t_end=BEAM_T_END, flux="face"):
+def _second_difference(T, ax):
+    """T_{+1} - 2 T + T_{-1} along axis ax, zero flux at both ends (the cells mirrored)."""
+    P = np.pad(T, [(1, 1) if a == ax else (0, 0) for a in range(T.ndim)], mode="symmetric")
+    n = T.shape[ax]
+    lo = tuple(slice(0, n) if a == ax else slice(None) for a in range(T.ndim))
+    hi = tuple(slice(2, n + 2) if a == ax else slice(None) for a in range(T.ndim))
+    return P[lo] + P[hi] - 2.0 * T
+
+
+def fv_gaussian_beam(w_over_dx, t_end=BEAM_T_END, flux="face", truncation=None):
     """(a) by second-order finite volumes on the same lattice: cells of dx^3, 7-point fluxes
     k (T_b - T_a)/dx, zero flux on every face of the box, the beam's flux (:func:`beam_flux`)
     times dx^2 into the top cells, Heun steps of 0.1 dx^2/alpha.  Returns the relative error
-    as :func:`sph_gaussian_beam`."""
+    as :func:`sph_gaussian_beam`.
+
+    ``truncation = C`` gives the FV Laplacian the fourth-order truncation error of an
+    isotropic kernel sum instead of its own, ``C dx^2 grad^4 T`` in place of
+    ``dx^2/12 sum_a d^4 T/dx_a^4`` (the 7-point stencil has no mixed terms): it adds
+    ``alpha [(C - 1/12) sum_a D_a^2 D_a^2 T + 2 C sum_{a<b} D_a^2 D_b^2 T] / dx^2``
+    (``D^2`` the second difference), Heun steps of 0.05 dx^2/alpha.  With the C that
+    :func:`sph_laplacian_moments` measures this is the modified equation of the SPH sum
+    to fourth order."""
     dx = BEAM_W / w_over_dx
     nh = int(round(BEAM_HALF / dx))
     c = (np.arange(2 * nh) - nh + 0.5) * dx
@@ -169,18 +187,17 @@ def fv_gaussian_beam(w_over_dx, t_end=BEAM_T_END, flux="face"):
     T = np.zeros_like(src)
 
     def rate(T):
-        L = np.zeros_like(T)
-        for ax in range(3):
-            d = np.diff(T, axis=ax)
-            sl_lo = [slice(None)] * 3
-            sl_hi = [slice(None)] * 3
-            sl_lo[ax] = slice(0, -1)
-            sl_hi[ax] = slice(1, None)
-            L[tuple(sl_lo)] += d
-            L[tuple(sl_hi)] -= d
+        d2 = [_second_difference(T, ax) for ax in range(3)]
+        L = d2[0] + d2[1] + d2[2]
+        if truncation is not None:
+            L = L + (truncation - 1.0 / 12.0) * sum(_second_difference(d2[a], a)
+                                                    for a in range(3))
+            L = L + 2.0 * truncation * (_second_difference(d2[0], 1) + _second_difference(d2[0], 2)
+                                        + _second_difference(d2[1], 2))
         return ALPHA * L / (dx * dx) + src
 
-    n_steps = int(math.ceil(t_end / (0.1 * dx * dx / ALPHA)))
+    step = 0.1 if truncation is None else 0.05
+    n_steps = int(math.ceil(t_end / (step * dx * dx / ALPHA)))
     dt = t_end / n_steps
     for _ in range(n_steps):
         k1 = rate(T)
@@ -188,6 +205,82 @@ def fv_gaussian_beam(w_over_dx, t_end=BEAM_T_END, flux="face"):
         T = T + 0.5 * dt * (k1 + k2)
     exact = beam_exact(math.sqrt(0.5) * dx, 0.5 * dx, t_end)
     return (float(T[nh - 1:nh + 1, nh - 1:nh + 1, 0].mean()) - exact) / exact
+
+
+def sph_uniform_flux_column(dx, conduction="corrected", q=1.0e9, t_end=BEAM_T_END, n_side=24):
+    """A uniform flux q (W/m^2) into the whole top of an insulated n_side x n_side column of
+    depth 6 sqrt(alpha t) + 6 dx (3D): the beam without lateral structure, so only the
+    conduction across the surface layers counts.  Exact: the half-space under a constant
+    flux, ``T - T0 = (2 q / k) sqrt(alpha t) ierfc(z / (2 sqrt(alpha t)))`` (Carslaw &
+    Jaeger sect. 2.9).  Returns the relative error of the particles next to the column's axis
+    in the top and the second layer (the side walls, n_side/2 spacings away, leave them
+    within 0.1 %)."""
+    depth = round(6.0 * math.sqrt(ALPHA * t_end) / dx + 6.0) * dx
+    half = 0.5 * n_side * dx
+    sim = Simulation.from_scene(_conduction_scene(
+        3, dx, (-half, -half, -depth), (half, half, 0.0), t_end, conduction))
+    p = sim.particles
+    sim.set_heat_source(np.where(p.x[:, 2] > -dx, q * dx * dx / p.m, 0.0))
+    sim.advance_to(t_end)
+    s = 2.0 * math.sqrt(ALPHA * t_end)
+    axis = (np.abs(p.x[:, 0]) < dx) & (np.abs(p.x[:, 1]) < dx)
+    out = []
+    for layer in (0, 1):
+        z = (layer + 0.5) * dx
+        u = z / s
+        exact = 2.0 * q / K * math.sqrt(ALPHA * t_end) * (math.exp(-u * u) / math.sqrt(math.pi)
+                                                           - u * math.erfc(u))
+        sel = axis & (np.abs(p.x[:, 2] + z) < 0.1 * dx)
+        out.append((float(np.mean(p.T[sel])) - T0 - exact) / exact)
+    return tuple(out)
+
+
+#: polynomials (of x, y, z in units of dx; z = 0 the surface) with an insulated surface
+#: (dT/dz = 0 at z = 0) and their Laplacian at a particle on the axis x = y = 0
+MOMENT_FIELDS = {
+    "x2": (lambda x, y, z: x * x, lambda z: 2.0),
+    "z2": (lambda x, y, z: z * z, lambda z: 2.0),
+    "x4": (lambda x, y, z: x ** 4, lambda z: 0.0),
+    "x2y2": (lambda x, y, z: x * x * y * y, lambda z: 0.0),
+    "x2z2": (lambda x, y, z: x * x * z * z, lambda z: 2.0 * z * z),
+    "z4": (lambda x, y, z: z ** 4, lambda z: 12.0 * z * z),
+}
+
+
+def sph_laplacian_moments(conduction="corrected", h_over_dx=1.3):
+    """The conduction sum applied to the polynomials of :data:`MOMENT_FIELDS` on a lattice
+    (3D, 12 x 12 x 9 dx, free surface on top) at the particles on the axis in the top layer
+    (depth dx/2), the second (3 dx/2) and the bulk (9 dx/2, full support).  Returns
+    ``{field: (top, second, bulk)}``, each ``dx^2 (L T - grad^2 T)`` — the sum's error on
+    that polynomial in units of its coefficient: 0 for a consistent second derivative on
+    x2 and z2, and on the fourth powers ``C dx^2 grad^4`` of their truncation (x4: 24 C,
+    x2y2 and x2z2: 8 C for an isotropic error; FV: x4 2, x2y2 and x2z2 0)."""
+    from sph_server.heat_conduction import heat_rates
+
+    dx = 1.0e-5
+    sim = Simulation.from_scene(scene_from_dict({
+        "name": "conduction_moments", "dim": 3, "end_time": 1e-12, "material": MATERIAL,
+        "physics": {"fluid": False, "heat_conduction": True, "gravity": False},
+        "solver": {"dx": dx, "conduction": conduction, "h_over_dx": h_over_dx},
+        "box": [{"kind": "solid", "lower": [-6 * dx, -6 * dx, -9 * dx], "upper": [6 * dx, 6 * dx, 0.0],
+                 "temperature": T0}],
+    }))
+    sim.advance_to(1e-12)   # one step: the planes and the normalisation are in place
+    p = sim.particles
+    # the lattice has no particle on x = y = 0: centre the polynomials on a column next to it
+    X, Y, Z = p.x[:, 0] / dx - 0.5, p.x[:, 1] / dx - 0.5, p.x[:, 2] / dx
+    rows = [int(np.flatnonzero((np.abs(X) < 0.1) & (np.abs(Y) < 0.1) & (np.abs(Z + d) < 0.1))[0])
+            for d in (0.5, 1.5, 4.5)]
+    plane_d = np.zeros(0) if conduction == "cleary_monaghan" else sim.plane_d
+    norm_c = sim.norm_c if conduction == "corrected" else np.zeros(0)
+    dh = np.zeros(p.n)
+    out = {}
+    for name, (f, lap) in MOMENT_FIELDS.items():
+        heat_rates(p.x, p.m, p.rho, T0 + f(X, Y, Z), sim.k, p.heat_bc, sim.plane_n, plane_d,
+                   norm_c, sim.nbr_start, sim.nbr_idx, sim.h, sim.kernel, sim.sigma, dh)
+        L = dh * p.rho / sim.k * dx * dx
+        out[name] = tuple(float(L[i] - lap(Z[i])) for i in rows)
+    return out
 
 
 # (b) the block
@@ -325,6 +418,29 @@ def test_gaussian_beam_surface_temperature_coarse():
     old, *_ = sph_gaussian_beam(5.0, "cleary_monaghan", flux="point")
     print(f"beam w/dx = 5: SPH cleary_monaghan {old:+.3%}")
     assert old > 0.08
+
+
+@pytest.mark.validation
+def test_surface_layers_conduct_like_the_bulk():
+    """What the beam's surface error is not: the corrected sum's top two layers take the
+    second derivative along the surface as the bulk does (x2 within 0.5 %; the plain sum's
+    top layer 23 % short), and their fourth-order truncation equals the bulk's (x4, x2y2,
+    x2z2 within 3 % of the bulk values).  The bulk's own is ``0.111 dx^2 grad^4 T``, isotropic
+    (x4 2.66, x2y2 0.895; FV: 2 and 0) — what the beam's SPH error is made of
+    (docs/work_precision.md)."""
+    new = sph_laplacian_moments("corrected")
+    old = sph_laplacian_moments("cleary_monaghan")
+    for name, v in new.items():
+        print(f"{name:5s} corrected top {v[0]:+.4f} second {v[1]:+.4f} bulk {v[2]:+.4f} | "
+              f"cleary_monaghan top {old[name][0]:+.4f} bulk {old[name][2]:+.4f}")
+    for layer in (0, 1):
+        assert abs(new["x2"][layer]) < 0.01
+        for name in ("x4", "x2y2", "x2z2"):
+            assert new[name][layer] == pytest.approx(new[name][2], rel=0.03)
+    assert old["x2"][0] < -0.4
+    bulk = new["x4"][2] / 24.0
+    assert bulk == pytest.approx(0.111, abs=0.002)
+    assert new["x2y2"][2] == pytest.approx(8.0 * bulk, rel=0.01)
 
 
 @pytest.mark.validation
