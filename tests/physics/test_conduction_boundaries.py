@@ -326,16 +326,7 @@ def fv_hot_block(n_block):
     T = np.where((np.abs(Xc) < BLOCK_A) & (Zc > -BLOCK_B), BLOCK_DT, 0.0)
 
     def rate(T):
-        L = np.zeros_like(T)
-        for ax in range(2):
-            d = np.diff(T, axis=ax)
-            lo = [slice(None)] * 2
-            hi = [slice(None)] * 2
-            lo[ax] = slice(0, -1)
-            hi[ax] = slice(1, None)
-            L[tuple(lo)] += d
-            L[tuple(hi)] -= d
-        return ALPHA * L / (dx * dx)
+        return ALPHA * (_second_difference(T, 0) + _second_difference(T, 1)) / (dx * dx)
 
     n_steps = int(math.ceil(BLOCK_T_END / (0.1 * dx * dx / ALPHA)))
     dt = BLOCK_T_END / n_steps
