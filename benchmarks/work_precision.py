@@ -16,7 +16,9 @@ Parts (``--part``, repeatable; default all):
   ``[solver] conduction`` sums ``corrected`` (default) and ``cleary_monaghan`` (the old one)
   side by side, with a second-order finite-volume solution on the same lattice beside them
   (``tests/physics/test_conduction_boundaries.py``): (a) surface temperature next to the axis
-  of a Gaussian beam on an insulated half-space (3D, w/dx = 5, 6.67, 10), (b) max error of a
+  of a Gaussian beam on an insulated half-space (3D, w/dx = 5, 6.67, 10; the flux through
+  each particle's face and the midpoint flux; the sums' truncation on polynomials; h/dx
+  1.1-1.5 at w/dx = 5), (b) max error of a
   hot block under the free surface (2D, a/dx = 5, 10, 20), (c) the Stefan front from a held
   wall (dx = 20, 10, 5 µm).
 - ``rays``: absorbed power of a Gaussian beam on a plate, RMS error over seeds against rays,
@@ -137,23 +139,46 @@ BEAM_RES = (5.0, 20.0 / 3.0, 10.0)        # w/dx
 BLOCK_RES = (5, 10, 20)                   # a/dx
 
 
+BEAM_FLUXES = ("face", "point")          # the beam's deposit (test_conduction_boundaries.beam_flux)
+BEAM_H_SCAN = (1.1, 1.3, 1.5)            # h/dx of the w/dx = 5 beam, corrected sum, face flux
+
+
 def part_conduction(quick=False):
     from tests.physics.test_conduction_boundaries import (fv_gaussian_beam, fv_hot_block,
-                                                          sph_gaussian_beam, sph_hot_block)
+                                                          sph_gaussian_beam, sph_hot_block,
+                                                          sph_laplacian_moments,
+                                                          sph_uniform_flux_column, BEAM_W)
     from tests.physics.test_stefan_sph import stefan_front
 
     rows = []
+    for mode in CONDUCTION_MODES:
+        rows.append({"case": "moments", "conduction": mode, "moments": sph_laplacian_moments(mode)})
+    trunc = rows[-1]["moments"]["x4"][2] / 24.0   # the corrected sum's bulk C dx^2 grad^4
     for wdx in BEAM_RES[:2] if quick else BEAM_RES:
-        t0 = time.perf_counter()
-        fv = fv_gaussian_beam(wdx)
-        fv_s = time.perf_counter() - t0
-        for mode in CONDUCTION_MODES:
-            err, wall, n, sim = sph_gaussian_beam(wdx, mode)
-            rows.append({"case": "beam", "res": wdx, "conduction": mode, "particles": n,
-                         "steps": sim.stats.steps, "error": err, "fv_error": fv, "fv_s": fv_s,
-                         "wall_s": wall})
-            print(f"conduction beam w/dx {wdx:.2f} {mode}: {err:+.2%} (FV {fv:+.2%}), {wall:.1f} s",
-                  flush=True)
+        for flux in BEAM_FLUXES:
+            t0 = time.perf_counter()
+            fv = fv_gaussian_beam(wdx, flux=flux)
+            fv_s = time.perf_counter() - t0
+            fv_k = fv_gaussian_beam(wdx, flux=flux, truncation=trunc)
+            for mode in CONDUCTION_MODES:
+                err, wall, n, sim = sph_gaussian_beam(wdx, mode, flux=flux)
+                rows.append({"case": "beam", "res": wdx, "flux": flux, "conduction": mode,
+                             "particles": n, "steps": sim.stats.steps, "error": err,
+                             "fv_error": fv, "fv_s": fv_s, "fv_trunc_error": fv_k,
+                             "truncation": trunc, "wall_s": wall})
+                print(f"conduction beam w/dx {wdx:.2f} {flux} flux {mode}: {err:+.2%} (FV {fv:+.2%},"
+                      f" FV with the SPH truncation {fv_k:+.2%}), {wall:.1f} s", flush=True)
+    for mode in CONDUCTION_MODES:
+        top, second = sph_uniform_flux_column(BEAM_W / 5.0, mode)
+        rows.append({"case": "column", "res": 5.0, "conduction": mode, "error": top,
+                     "error_second": second})
+        print(f"conduction uniform-flux column dx = w/5 {mode}: top {top:+.3%}, second "
+              f"{second:+.3%}", flush=True)
+    for hdx in BEAM_H_SCAN[::2] if quick else BEAM_H_SCAN:
+        err, wall, n, sim = sph_gaussian_beam(5.0, "corrected", flux="face", h_over_dx=hdx)
+        rows.append({"case": "beam_h", "res": 5.0, "h_over_dx": hdx, "conduction": "corrected",
+                     "flux": "face", "particles": n, "error": err, "wall_s": wall})
+        print(f"conduction beam w/dx 5 h/dx {hdx:g}: {err:+.2%}, {wall:.1f} s", flush=True)
     for nb in BLOCK_RES[:2] if quick else BLOCK_RES:
         t0 = time.perf_counter()
         fv_all, fv_top = fv_hot_block(nb)
@@ -198,26 +223,80 @@ def _markdown_conduction(s):
         sel = [x for x in r if x["case"] == case and x["conduction"] == mode]
         return -_order([x["res"] for x in sel], [abs(x[key]) for x in sel])
 
+    beams = [x for x in r if x["case"] == "beam"]
     L += ["**(a) Gaussian beam on an insulated half-space** (P = 5 W, w = 100 µm, "
           "t = w²/(4α) = 0.33 ms; box 6w × 6w × 3w): relative error of T − T0 of the four "
           "particles next to the axis against the exact T at their (r, z) "
-          "(√2 P/(π^1.5 k w) arctan(√(8αt)/w) at the centre).",
+          "(√2 P/(π^1.5 k w) arctan(√(8αt)/w) at the centre). Flux *face*: each top particle "
+          "takes the power through its own dx × dx face of the surface (the exact integral of "
+          "the Gaussian, as the ray tracer deposits power absorbed on an area); *point*: the "
+          "midpoint value q(x_i, y_i) dx² (the rows before). *FV + SPH truncation*: the FV "
+          "solution with its Laplacian's fourth-order error replaced by the SPH sum's "
+          f"(C dx² ∇⁴T, C = {beams[0]['truncation']:.4f} measured below, mixed derivatives "
+          "included; `fv_gaussian_beam(..., truncation=C)`).",
           "",
-          "| w/dx | particles | steps | cleary_monaghan | wall [s] | corrected | wall [s] | FV | FV wall [s] |",
-          "|---|---|---|---|---|---|---|---|---|"]
-    for res in sorted({x["res"] for x in r if x["case"] == "beam"}):
-        a = {x["conduction"]: x for x in r if x["case"] == "beam" and x["res"] == res}
-        o, c = a["cleary_monaghan"], a["corrected"]
-        L.append(f"| {res:.2f} | {c['particles']} | {c['steps']} | {o['error']:+.2%} | {o['wall_s']:.1f} | "
-                 f"{c['error']:+.2%} | {c['wall_s']:.1f} | {c['fv_error']:+.2%} | {c['fv_s']:.1f} |")
-    L += ["", f"Observed order: cleary_monaghan {order('beam', 'cleary_monaghan'):.2f}, "
-          f"corrected {order('beam', 'corrected'):.2f}. What the corrected sum has left is about "
-          "3.5-4 times the FV error: its kernel spans 2.6 dx against the FV stencil's dx (the "
-          "plain sum's surface layer, conducting 0.77 of the bulk along the surface and 0.90 "
-          "across, is the rest of its error). The corrected sum costs more per step: "
-          "mirror terms in the pair loop and, where particles move, the surface planes and "
-          "the normalisation every rate evaluation (kept between evaluations while nothing "
-          "moves); see docs/results.md for the step-time ratio.", ""]
+          "| w/dx | flux | particles | steps | cleary_monaghan | wall [s] | corrected | wall [s] | FV | FV wall [s] | FV + SPH truncation |",
+          "|---|---|---|---|---|---|---|---|---|---|---|"]
+    fluxes = [f for f in ("face", "point") if any(x["flux"] == f for x in beams)]
+    for res in sorted({x["res"] for x in beams}):
+        for flux in fluxes:
+            a = {x["conduction"]: x for x in beams if x["res"] == res and x["flux"] == flux}
+            o, c = a["cleary_monaghan"], a["corrected"]
+            L.append(f"| {res:.2f} | {flux} | {c['particles']} | {c['steps']} | {o['error']:+.2%} | "
+                     f"{o['wall_s']:.1f} | {c['error']:+.2%} | {c['wall_s']:.1f} | "
+                     f"{c['fv_error']:+.2%} | {c['fv_s']:.1f} | {c['fv_trunc_error']:+.2%} |")
+
+    def beam_order(mode, flux, key="error"):
+        sel = [x for x in beams if x["conduction"] == mode and x["flux"] == flux]
+        return -_order([x["res"] for x in sel], [abs(x[key]) for x in sel])
+
+    L += ["", "Observed order: " + "; ".join(
+        f"{flux} flux: cleary_monaghan {beam_order('cleary_monaghan', flux):.2f}, corrected "
+        f"{beam_order('corrected', flux):.2f}" for flux in fluxes) + "."]
+    hs = sorted((x for x in r if x["case"] == "beam_h"), key=lambda x: x["h_over_dx"])
+    mom = {x["conduction"]: x["moments"] for x in r if x["case"] == "moments"}
+    L += ["",
+          "*Why the coarsest beam errs.* (1) The midpoint flux: at w/dx = 5 it puts 1.3 % more "
+          "power into the particles next to the axis than crosses their faces (the Gaussian is "
+          "concave there), which makes the surface about 0.9 % hotter in every method alike "
+          "(table: point minus face). (2) What the corrected sum keeps with the exact face flux "
+          "is the truncation error of the SPH second derivative in the bulk, not its surface: "
+          "the table below applies the sums to polynomials with an insulated surface "
+          "(`sph_laplacian_moments`, a lattice at h = 1.3 dx; entries dx² (L T − ∇²T)). In the "
+          "top two layers the corrected sum takes x² as the bulk does (0.35 %) and has the "
+          "bulk's fourth-order error on x⁴, x²y², x²z² (within 2.5 %); that error is an isotropic "
+          f"C dx² ∇⁴T with C = {beams[0]['truncation']:.4f} (x⁴: 24 C, x²y²: 8 C), while the "
+          "7-point FV stencil has dx²/12 Σ ∂⁴ and no mixed terms (x⁴: 2, x²y²: 0). Near a "
+          "beam of w = 5 dx the mixed derivatives are large (the field falls off in depth and "
+          "radius on the same scale), and the FV solution given the SPH truncation errs as much "
+          "as the SPH sum does (column FV + SPH truncation; it is the larger by 0.6-0.9 %, "
+          "where the fourth differences meet the surface). The error grows as h² at fixed dx "
+          "(a least-squares line in h² meets h = 0 at "
+          + (f"{np.polyfit([x['h_over_dx'] ** 2 for x in hs], [x['error'] for x in hs], 1)[1]:+.2%}"
+             if len(hs) > 1 else "–") + "): "
+          + ", ".join(f"h/dx = {x['h_over_dx']:g}: {x['error']:+.2%}" for x in hs)
+          + " (w/dx = 5, face flux). The one surface-specific inconsistency left is in the "
+          "normal second derivative of the top two layers (z², ±2.8 % of it, cancelling in "
+          "pairs: energy moves between the two layers, none is made); a uniform flux into the "
+          "whole surface of a column (`sph_uniform_flux_column`, no lateral structure, dx = "
+          "w/5) gives the top and second layer " + ", ".join(
+              f"{x['conduction']} {x['error']:+.2%} / {x['error_second']:+.2%}"
+              for x in r if x["case"] == "column") + ". Removing the bulk term would need a higher-order (negative-lobed or "
+          "two-kernel) Laplacian everywhere — a change of the bulk operator, not made here.",
+          "",
+          "| polynomial | corrected: top layer | second layer | bulk | cleary_monaghan: top layer | bulk | FV (7-point) |",
+          "|---|---|---|---|---|---|---|"]
+    fv_ref = {"x2": 0.0, "z2": 0.0, "x4": 2.0, "x2y2": 0.0, "x2z2": 0.0, "z4": 2.0}
+    if mom:
+        for name, v in mom["corrected"].items():
+            o = mom["cleary_monaghan"][name]
+            L.append(f"| {name} | {v[0]:+.4f} | {v[1]:+.4f} | {v[2]:+.4f} | {o[0]:+.4f} | "
+                     f"{o[2]:+.4f} | {fv_ref[name]:+.1f} |")
+    L += ["", "The plain sum's bulk misses the quadratics by its 2.1 % lattice bias (x2: −0.042; "
+          "on x²z² and z⁴ that bias times the depth² cancels most of its truncation). The "
+          "corrected sum costs more per step: mirror terms in the pair loop and, where particles "
+          "move, the surface planes and the normalisation every rate evaluation (kept between "
+          "evaluations while nothing moves); see docs/results.md for the step-time ratio.", ""]
     L += ["**(b) Hot block under the free surface** (2D, block |x| < a = 100 µm, 0 > z > −b = "
           "−100 µm at +100 K, body 800 × 400 µm, t = a²/(4α) = 0.33 ms): max |T − T_exact| / ΔT "
           "over the body (image method: erf solution of a block of height 2b).",
