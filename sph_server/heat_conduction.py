@@ -302,32 +302,6 @@ def laplacian_normalisation(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr
             out_c[i] = dim / tr
 
 
-@njit(cache=True)
-def conduction_pair(x, m, rho, T, k, heat_bc, plane_n, plane_d, norm_c, i, j, F, r2, surf_i,
-                    c_i, mirror, normalise, eta2, r2max, h, kernel, sigma, dim):
-    """Pair (i, j)'s contribution to dh_i/dt (W/kg) for a free i and a conducting j (free or
-    fixed): the [CM99] term, plus the mirror term times f where the pair has a surface
-    plane (``mirror``: planes given; ``surf_i``: i has one), weighted (c_i + c_j)/2 between
-    free particles and c_i towards a fixed one (``normalise``: ``norm_c`` given).  Shared by
-    :func:`heat_rates` and ``sph_server.wcsph.fluid_rates``.
-
-    ``F = (1/r) dW/dr`` at ``r2`` (m^2) < ``r2max``; ``eta2`` (m^2); other arguments as
-    :func:`heat_rates`.
-    """
-    q = heat_pair(m[j], rho[i], rho[j], k[i], k[j], T[i], T[j], F, r2, eta2)
-    if heat_bc[j] == HEAT_FREE:
-        if surf_i or (mirror and plane_d[j] > 0.0):
-            rm2, f = mirror_pair(x, m, rho, i, j, plane_n, plane_d, r2, dim)
-            if 0.0 < rm2 < r2max:
-                Fm = kernel_dw_over_r(rm2 ** 0.5, h, sigma, kernel)
-                q += f * heat_pair(m[j], rho[i], rho[j], k[i], k[j], T[i], T[j], Fm, rm2, eta2)
-        if normalise:
-            q *= 0.5 * (c_i + norm_c[j])
-    elif normalise:
-        q *= c_i
-    return q
-
-
 @njit(cache=True, parallel=True)
 def heat_rates(x, m, rho, T, k, heat_bc, plane_n, plane_d, norm_c, nbr_start, nbr_idx, h,
                kernel, sigma, out_dh):
@@ -372,9 +346,21 @@ def heat_rates(x, m, rho, T, k, heat_bc, plane_n, plane_d, norm_c, nbr_start, nb
             if r2 >= r2max:
                 continue
             F = kernel_dw_over_r(r2 ** 0.5, h, sigma, kernel)
-            acc += conduction_pair(x, m, rho, T, k, heat_bc, plane_n, plane_d, norm_c, i, j,
-                                   F, r2, surf_i, c_i, mirror, normalise, eta2, r2max, h,
-                                   kernel, sigma, dim)
+            # the same pair term is written out in sph_server.wcsph.fluid_rates: a shared
+            # function, even inlined, made that pair loop 30 % slower (benchmarks/sph_step.py)
+            q = heat_pair(m[j], rho[i], rho[j], k[i], k[j], T[i], T[j], F, r2, eta2)
+            if heat_bc[j] == HEAT_FREE:
+                if surf_i or (mirror and plane_d[j] > 0.0):
+                    rm2, f = mirror_pair(x, m, rho, i, j, plane_n, plane_d, r2, dim)
+                    if 0.0 < rm2 < r2max:
+                        Fm = kernel_dw_over_r(rm2 ** 0.5, h, sigma, kernel)
+                        q += f * heat_pair(m[j], rho[i], rho[j], k[i], k[j], T[i], T[j], Fm,
+                                           rm2, eta2)
+                if normalise:
+                    q *= 0.5 * (c_i + norm_c[j])   # (c_i + c_j)/2 between free particles
+            elif normalise:
+                q *= c_i                           # c_i towards a fixed one
+            acc += q
         out_dh[i] = acc
 
 

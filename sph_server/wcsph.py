@@ -31,7 +31,7 @@ the pressure, density and velocity that ``sph_server.boundary`` extrapolates to 
 [Adami12]: ``p_j``, ``rho_eff_j`` and, in the viscous terms only, ``v_visc_j``.
 
 When ``do_heat`` is true the same loop also evaluates Cleary & Monaghan heat conduction
-(:func:`sph_server.heat_conduction.conduction_pair`), so position data is read once per pair, with
+(:func:`sph_server.heat_conduction.heat_pair`), so position data is read once per pair, with
 the free-surface mirror terms of ``sph_server.heat_conduction`` when ``plane_d`` is given
 (``[solver] conduction = "corrected"``); :func:`sph_server.heat_conduction.heat_rates` is the
 same sum on its own.
@@ -51,7 +51,8 @@ from __future__ import annotations
 
 from numba import njit, prange
 
-from sph_server.heat_conduction import HEAT_ADIABATIC, HEAT_ETA2, HEAT_FREE, conduction_pair
+from sph_server.heat_conduction import (HEAT_ADIABATIC, HEAT_ETA2, HEAT_FREE, heat_pair,
+                                        mirror_pair)
 from sph_server.kernels import kernel_dw_over_r
 
 
@@ -153,9 +154,19 @@ def fluid_rates(x, v, m, rho, rho_eff, p, v_visc, mobile, nbr_start, nbr_idx,
             r = r2 ** 0.5
             F = kernel_dw_over_r(r, h, sigma, kernel)
             if heat_i and heat_bc[j] != HEAT_ADIABATIC:
-                dh += conduction_pair(x, m, rho, T, k, heat_bc, plane_n, plane_d, norm_c, i, j,
-                                      F, r2, surf_i, c_i, mirror, normalise, eta2_heat, r2max,
-                                      h, kernel, sigma, dim)
+                qh = heat_pair(m[j], rho_i, rho[j], k[i], k[j], T[i], T[j], F, r2, eta2_heat)
+                if heat_bc[j] == HEAT_FREE:
+                    if surf_i or (mirror and plane_d[j] > 0.0):
+                        rm2, f = mirror_pair(x, m, rho, i, j, plane_n, plane_d, r2, dim)
+                        if 0.0 < rm2 < r2max:
+                            Fm = kernel_dw_over_r(rm2 ** 0.5, h, sigma, kernel)
+                            qh += f * heat_pair(m[j], rho_i, rho[j], k[i], k[j], T[i], T[j],
+                                                Fm, rm2, eta2_heat)
+                    if normalise:
+                        qh *= 0.5 * (c_i + norm_c[j])   # as heat_conduction.heat_rates
+                elif normalise:
+                    qh *= c_i
+                dh += qh
             if not mob:
                 continue
             rho_j = rho_eff[j]
