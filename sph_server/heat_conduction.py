@@ -64,6 +64,13 @@ no refinement at fixed h/dx removes (at h = 2 dx c = 1.000).  ``conduction = "mi
 keeps the mirror terms and the wall temperatures without c: in a full-support interior
 that is the [CM99] sum bit for bit.
 
+What the corrected sum does not remove is the kernel sum's own truncation in the bulk,
+``L T = grad^2 T + C dx^2 grad^4 T + ...`` with ``C = 0.111`` at h = 1.3 dx (isotropic, mixed
+derivatives included; a 7-point finite-volume stencil has ``dx^2/12 sum_a d^4 T/dx_a^4``).
+The top two layers have the bulk's C (``tests/physics/test_conduction_boundaries.py::
+test_surface_layers_conduct_like_the_bulk``); under a Gaussian beam of w = 5 dx it is what
+makes the surface 2.3 % too hot (docs/work_precision.md, *Why the coarsest beam errs*).
+
 [RL96] P.W. Randles, L.D. Libersky, Comput. Methods Appl. Mech. Engrg. 139 (1996) 375
 (ghost particles mirrored across the boundary).
 [BL99] J. Bonet, T.-S.L. Lok, Comput. Methods Appl. Mech. Engrg. 180 (1999) 97.
