@@ -163,7 +163,7 @@ def fluid_rates(x, v, m, rho, rho_eff, p, v_visc, mobile, nbr_start, nbr_idx,
                             qh += f * heat_pair(m[j], rho_i, rho[j], k[i], k[j], T[i], T[j],
                                                 Fm, rm2, eta2_heat)
                     if normalise:
-                        qh *= 0.5 * (c_i + norm_c[j])   # pair_normalisation, inlined
+                        qh *= 0.5 * (c_i + norm_c[j])   # as heat_conduction.heat_rates
                 elif normalise:
                     qh *= c_i
                 dh += qh
