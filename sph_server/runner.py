@@ -39,16 +39,16 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from numba import njit
 
 from sph_server import particles as P
-from sph_server.heat_sources import deposit, triangle_centroids_areas
+from sph_server.heat_sources import triangle_centroids_areas
 from sph_server.keyhole_measures import axial_depth, measure_keyhole
-from sph_server.melt_physics import EjectionLimit, HeatingLimit, PhaseChangeStep
+from sph_server.terms.laser_heating import EnergyBook
+from sph_server.terms.melt import box_bounds
 from sph_server.output import (CHECKPOINT_NAME, RunFolder, WallClock, _atomic_write_text, frame_fields,
                                resume_state, run_scene, scene_identity, write_checkpoint,
                                write_resolved_scene, write_vtu, write_pvd)
@@ -56,7 +56,7 @@ from sph_server.scene import load_scene
 from sph_server.simulation import Simulation
 from sph_server.surface_detection import detect_surface
 from sph_server.surface_reconstruction import reconstruct_delaunay, reconstruct_marching_cubes
-from sph_server.symmetry import full_body_images, multiplicity, plane_axes
+from sph_server.symmetry import multiplicity, plane_axes
 
 
 def run(scene_path, out_dir, *, endpoint="tcp://127.0.0.1:5555", resume=False, force=False,
@@ -114,22 +114,6 @@ def read_optics_csv(path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if rows.ndim != 2 or rows.shape[1] != 3 or len(rows) == 0 or not np.isfinite(rows).all():
         raise ValueError(f"{path}: needs at least one row of three finite numbers")
     return rows[:, 0].copy(), rows[:, 1].copy(), rows[:, 2].copy()
-
-
-@dataclass
-class EnergyBook:
-    """Energies in J, accumulated over the run (see the module docstring)."""
-
-    laser_J: float = 0.0
-    absorbed_J: float = 0.0
-    escaped_J: float = 0.0
-    lost_J: float = 0.0
-    source_lost_J: float = 0.0
-    deposited_J: float = 0.0
-    enthalpy_initial_J: float = 0.0
-
-    def as_dict(self) -> dict:
-        return dict(self.__dict__)
 
 
 @njit(cache=True)
@@ -228,64 +212,34 @@ class CoupledRun:
             raise
 
     def _setup(self, scene, resume, evap, evap_z0, r):
-        """The physics terms and the beam geometry (after the folder is claimed)."""
+        """The run's view of the scene's terms and the beam geometry (after the folder is
+        claimed); the terms themselves are the Simulation's (``sph_server.terms``)."""
         sim = self.sim
         _choose_threads(sim.particles.n)
-        self.phase = PhaseChangeStep(sim) if scene.physics.phase_change else None
-        if self.phase is not None and evap is not None:
-            self.phase.evaporated_mass, self.phase.evaporated_energy, self.phase.evaporated_count = evap[:3]
-        self.recoil = None
-        if scene.physics.recoil:
-            from sph_server.enthalpy import thermo_params_table
-            from sph_server.recoil_force import RecoilPressure
-
-            self.recoil = RecoilPressure(sim.materials, thermo_params_table(sim.materials),
-                                         scene.physics.ambient_pressure,
-                                         math.radians(self.cfg.cone_angle_deg), scene.physics.recoil_mode,
-                                         area=scene.physics.recoil_area,
-                                         spot_radius_m=(self.laser.spot_diameter_m / 2
-                                                        if self.laser is not None else None))
-            sim.register_term(self.recoil)
-            self.recoil.after_step(sim)
-            if resume:
+        self.phase = sim.term("phase_change")
+        self.recoil = sim.term("recoil")
+        self.ejection = sim.term("ejection")
+        self.heating = sim.term("laser_heating")
+        if resume:
+            if self.heating is not None:
+                self.heating.book = self.book
+            if self.phase is not None:
+                self.phase.restore(evap[:3])
+            if self.ejection is not None and len(evap) > 3:
+                self.ejection.restore(evap[3:6])
+            if self.recoil is not None:
                 self.recoil.unconverged = int(r.get("recoil_unconverged", 0))
-        if scene.physics.surface_tension:
-            from sph_server.surface_tension import SurfaceTensionCSF
-
-            sim.register_term(SurfaceTensionCSF.from_material(sim.materials[0],
-                                                              marangoni=scene.physics.marangoni))
-        if self.laser is not None or scene.physics.phase_change:
-            sim.register_term(HeatingLimit(sim.params_table, scene.solver.heating_fraction,
-                                           evaporation=(scene.physics.evaporation
-                                                        if scene.physics.phase_change else "enthalpy")))
-
+        elif self.heating is not None:
+            self.heating.book = self.book
         self._geometry(evap_z0)
-        self.ejection = None
-        if scene.physics.fluid:
-            lo, hi = self._box_bounds(all_boxes=True)
-            self.ejection = EjectionLimit(lo, hi, margin=20 * sim.dx)
-            if evap is not None and len(evap) > 3:
-                self.ejection.ejected_mass, self.ejection.ejected_energy, self.ejection.ejected_count = evap[3:6]
         self.warnings: list[str] = []
-        self._sources = None
-        self._absorbed_W = 0.0
         self._surface_idx = np.zeros(0, dtype=np.int64)
         self._motion_listener = None
         sim.add_permute_listener(self._on_permute)
 
     # ------------------------------------------------------------------ geometry of the beam
-    def _box_bounds(self, all_boxes=False):
-        boxes = list(self.scene.boxes)
-        if not all_boxes:
-            boxes = [b for b in boxes if b.kind != "wall"] or boxes
-        lo = np.min([b.lower for b in boxes], axis=0)
-        hi = np.max([b.upper for b in boxes], axis=0)
-        for a in self.sym_axes:  # the full body: the boxes and their mirror images
-            lo[a] = -hi[a]
-        return lo, hi
-
     def _geometry(self, z0=None):
-        lo, hi = self._box_bounds()
+        lo, hi = box_bounds(self.scene)
         self.plate_lo, self.plate_hi = lo, hi
         if self.cfg.surface_z is not None:
             self.z0 = self.cfg.surface_z
@@ -371,7 +325,7 @@ class CoupledRun:
             idx = idx[keep]
             if idx.size < 3:
                 return np.zeros((0, 3, 3)), np.zeros(0), int(idx.size)
-            pts, pts_T = self._full_body(p.x[idx], p.T[idx])
+            pts, pts_T = self.heating.full_body(p.x[idx], p.T[idx])
             tri, tri_T = reconstruct_delaunay(pts, pts_T)
         else:
             sel = np.flatnonzero(cand | ((r2 < (self.roi + 3 * sim.h) ** 2) & attached))
@@ -380,41 +334,9 @@ class CoupledRun:
             lo = np.array([bx - self.roi, by - self.roi, p.x[sel, 2].min() - 2 * sim.h])
             hi = np.array([bx + self.roi, by + self.roi, p.x[sel, 2].max() + 2 * sim.h])
             vol = p.m[sel] / p.rho[sel]
-            pts, vol, pts_T = self._full_body(p.x[sel], vol, p.T[sel])
+            pts, vol, pts_T = self.heating.full_body(p.x[sel], vol, p.T[sel])
             tri, tri_T = reconstruct_marching_cubes(pts, vol, pts_T, sim.h, sim.dx / 2, lo, hi)
         return np.asarray(tri, dtype=np.float64), np.asarray(tri_T, dtype=np.float64), int(idx.size)
-
-    def _full_body(self, x, *values):
-        """Points x (k, 3) of the simulated part and their mirror images (M k, 3), with each
-        per-point array of ``values`` repeated alike; unchanged without symmetry planes."""
-        if not self.sym_axes:
-            return (x, *values)
-        return (full_body_images(x, self.sym_axes),
-                *(np.tile(v, self.full_factor) for v in values))
-
-    def _deposit(self, cent, areas, intensity, q):
-        """Heat sources (eqs. 8–10) into q (n,) W/kg; returns the full body's DepositResult.
-
-        With symmetry planes the sources are deposited on the simulated particles and all
-        their mirror images (the full body the tracer saw), and each simulated particle takes
-        the mean of its M images' shares: its part of the symmetric body gets exactly 1/M of
-        the power the full body receives."""
-        sim, cfg = self.sim, self.cfg
-        p = sim.particles
-        can = (p.kind != P.KIND_WALL) & (p.heat_bc == P.HEAT_FREE)
-        kw = dict(threshold=cfg.intensity_threshold, min_reach=cfg.min_reach_dx * sim.dx,
-                  follow=self._follow_dir())
-        if not self.sym_axes:
-            return deposit(cent, areas, intensity, p.x, p.m, p.rho, can, q, **kw)
-        rows = np.flatnonzero(can)
-        M = self.full_factor
-        x_img, m_img, rho_img = self._full_body(p.x[rows], p.m[rows], p.rho[rows])
-        q_img = np.zeros(M * rows.size)
-        dep = deposit(cent, areas, intensity, x_img, m_img, rho_img,
-                      np.ones(M * rows.size, dtype=np.bool_), q_img, **kw)
-        q[:] = 0.0
-        q[rows] = q_img.reshape(M, rows.size).sum(axis=0) / M
-        return dep
 
     def _attached(self):
         """(n,) bool: particles connected to the plate through the neighbour list.
@@ -481,17 +403,16 @@ class CoupledRun:
                 beam = self.beam_at(t_k)
                 res = server.exchange(k, t_k, stl, np.maximum(tri_T, 0.0), beam)
                 cent, areas = triangle_centroids_areas(tri)
-                dep = self._deposit(cent, areas, res.intensity.astype(np.float64), q)
-                # what the sources carry; the per-step shortfall is booked in _advance
-                self._absorbed_W = dep.deposited_W + dep.lost_W + dep.below_threshold_W
+                dep = self.heating.deposit_sources(sim, cent, areas,
+                                                   res.intensity.astype(np.float64))
                 self.keyhole.append(self._measure(tri, beam, t_k))
-                self._sources = (cent, areas, res.intensity.astype(np.float64))
                 rec.update({"triangles": int(len(tri)), "surface_particles": n_surf,
                             "incident_W": res.incident_W, "absorbed_W": res.absorbed_W,
                             "deposited_W": dep.deposited_W, "followed_W": dep.followed_W,
                             "trace_s": res.trace_s,
                             "exchange_wait_s": res.wait_s})
-            sim.set_heat_source(q)
+            if self.laser is None:
+                sim.set_heat_source(q)
             steps0 = sim.stats.steps
             moved = None
             if trigger is not None and self.laser is not None:
@@ -582,31 +503,9 @@ class CoupledRun:
 
     def _advance(self, t_next, stop=None):
         """SPH steps to t_next (or until ``stop()`` says the surface has moved enough)."""
-        sim = self.sim
-        builds = sim.stats.neighbour_builds
-        while sim.t < t_next:
-            dt = sim.step(t_limit=t_next)
-            p = sim.particles
-            if sim.heat_source_on:
-                free = p.heat_bc == P.HEAT_FREE
-                dep_W = self.full_factor * float(np.dot(p.m[free], p.q_source[free]))
-                self.book.deposited_J += dt * dep_W
-                # absorbed power that reached no particle in this step (below the threshold,
-                # out of reach, or its receivers evaporated mid-interval): booked, not dropped
-                self.book.source_lost_J += dt * max(self._absorbed_W - dep_W, 0.0)
-            n_before = p.n
-            if self.phase is not None:
-                self.phase(sim)
-            if self.ejection is not None:
-                self.ejection(sim)
-            if self._sources is not None and (p.n != n_before or (
-                    self.cfg.source_follow == "beam" and sim.stats.neighbour_builds != builds)):
-                self._redeposit()
-            builds = sim.stats.neighbour_builds
-            if self.recoil is not None:
-                self.recoil.after_step(sim)
-            if stop is not None and stop():
-                break
+        if self.heating is not None and self.laser is not None:
+            self.heating.start_window(self.sim)
+        self.sim.advance_to(t_next, stop)
         self._motion_listener = None
 
     def _measure(self, tri, beam, t) -> dict:
@@ -627,29 +526,6 @@ class CoupledRun:
         tri, _, _ = self.surface(t)
         (self.out / "surfaces" / f"surface_{self.k:04d}_final.stl").write_bytes(encode_stl(tri))
         self.keyhole.append({**self._measure(tri, self.beam_at(t), t), "final": True})
-
-    def _follow_dir(self):
-        """The beam direction for ``coupling.source_follow = "beam"``, else None."""
-        if self.cfg.source_follow != "beam":
-            return None
-        d = np.zeros(self.sim.dim)
-        d[-1] = -1.0  # the beam points along -e_{dim-1} (runner.beam_at)
-        return d
-
-    def _redeposit(self):
-        """Hand the interval's sources to the particles now in reach (eqs. 8–10 again).
-
-        Called when particles were deleted (evaporated or ejected), so the sources still carry
-        Σ I_s A_s instead of losing the deleted particles' share, and — with
-        ``coupling.source_follow = "beam"`` — at every neighbour rebuild (the particles have
-        moved by up to skin/2 since the last one): the sources stay where the ray tracer put
-        them and heat the matter that is there now, following the beam to the first matter
-        below when the recoil has pushed the old surface away."""
-        sim = self.sim
-        cent, areas, intensity = self._sources
-        q = np.zeros(sim.particles.n)
-        self._deposit(cent, areas, intensity, q)
-        sim.set_heat_source(q)
 
     def wall_s(self) -> float:
         return self.wall_before + time.perf_counter() - self.wall0
@@ -680,10 +556,8 @@ class CoupledRun:
                        "keyhole": self.keyhole, "exchanges": self.exchanges, "pvd": self.pvd,
                        "particles_initial": self.n_initial, "wall_s": self.wall_s(), "z0": self.z0,
                        "recoil_unconverged": self.recoil.unconverged if self.recoil else 0,
-                       "evaporated": ([ph.evaporated_mass, ph.evaporated_energy, ph.evaporated_count]
-                                      if ph else [0.0, 0.0, 0])
-                       + ([self.ejection.ejected_mass, self.ejection.ejected_energy, self.ejection.ejected_count]
-                          if self.ejection else [0.0, 0.0, 0])}})
+                       "evaporated": (ph.totals() if ph else [0.0, 0.0, 0])
+                       + (self.ejection.totals() if self.ejection else [0.0, 0.0, 0])}})
         self.wall_clock.reset()
 
     def _final_particles(self):
@@ -697,10 +571,10 @@ class CoupledRun:
 
     def summary(self) -> dict:
         sim, b = self.sim, self.book
-        ph = self.phase
+        ph = self.phase.step if self.phase is not None else None
         M = self.full_factor  # simulated part -> full body (1 without symmetry planes)
         evap_J = M * ph.evaporated_energy if ph else 0.0
-        ej = self.ejection
+        ej = self.ejection.limit if self.ejection is not None else None
         ejected_J = M * ej.ejected_energy if ej else 0.0
         gain = M * (_total_enthalpy(sim) - b.enthalpy_initial_J)
         residual = ((gain + evap_J + ejected_J - b.deposited_J) / b.deposited_J

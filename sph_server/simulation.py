@@ -62,26 +62,21 @@ import math
 import numpy as np
 
 from sph_server import particles as P
-from sph_server.boundary import (boundary_rows_near_liquid, extrapolate_boundary_rows,
-                                 wall_temperatures)
-from sph_server.elastic_solid import (PAIRS_ALL, PAIRS_COUPLING, PAIRS_INTERNAL, elastic_moduli,
-                                      elastic_stress, solid_kick, solid_rates,
-                                      solid_substep_correct, solid_substep_predict,
-                                      update_solid_state)
-from sph_server.heat_conduction import (diffusion_dt, heat_rates, laplacian_normalisation,
-                                        surface_planes)
+from sph_server.elastic_solid import (PAIRS_INTERNAL, elastic_moduli, elastic_stress,
+                                      solid_kick, solid_rates, solid_substep_correct,
+                                      solid_substep_predict, update_solid_state)
 from sph_server.integrator import (SERIAL_BELOW_ROWS, SolverError, correct, correct_stress,
                                    first_nonfinite, max_speed_accel, predict, predict_stress,
                                    select_dt, serial_below)
 from sph_server.kernels import SUPPORT_FACTOR, kernel_code, kernel_sigma, kernel_w
 from sph_server.neighbours import build_cell_list, cell_order
 from sph_server.symmetry import ghosts_for_scene
-from sph_server.wcsph import fluid_rates, tait_density, tait_pressures
+from sph_server.terms import LegacyTerm, Rates, build_terms
+from sph_server.wcsph import tait_density
 
 _EMPTY1 = np.empty(0, dtype=np.float64)
 _EMPTY2 = np.empty((0, 0), dtype=np.float64)
 _EMPTY3 = np.empty((0, 0, 0), dtype=np.float64)
-_EMPTY_I8 = np.empty(0, dtype=np.int8)
 
 #: ``[solver] solid_substeps = "auto"``: at most this many solid substeps per melt step
 AUTO_SOLID_SUBSTEPS = 256
@@ -201,11 +196,14 @@ class Simulation:
         self.t = 0.0
         self.dt = 0.0
         self.stats = SimulationStats()
-        self.terms = []
         self._permute_listeners = []
         self.heat_source_on = False
         self._trial_dt = 0.0
         self._setup_physics()
+        #: the physics terms, in the order of ``sph_server.terms.KINDS`` (then those added
+        #: with :meth:`register_term`)
+        self.terms = build_terms(scene, self)
+        self._connect_terms()
         self.nbr_start = None
         self.nbr_idx = None
         self._nbr_buffer = None
@@ -408,14 +406,27 @@ class Simulation:
         self._rebuild_neighbours()
         self._rates_valid = False
 
+    def _connect_terms(self):
+        by_kind = {t.kind: t for t in self.terms}
+        fluid = by_kind.get("fluid")
+        if fluid is not None:  # the melt's pair loop carries the conduction sum
+            fluid.conduction = by_kind.get("conduction")
+        self._T_each_eval = self.has_thermal and any(t.reads_temperature for t in self.terms)
+
+    def term(self, kind: str):
+        """The term of ``kind`` (``sph_server.terms.KINDS``), or None when it is off."""
+        return next((t for t in self.terms if t.kind == kind), None)
+
     def register_term(self, term) -> None:
-        """Add a physics term: object with ``name`` and ``add_rates(sim, a, dh)``;
-        optional ``dt_limit(sim) -> float`` (s) and ``on_permute(order)``."""
-        if not hasattr(term, "name") or not callable(getattr(term, "add_rates", None)):
-            raise TypeError("a term needs a 'name' and an 'add_rates(sim, a, dh)' method")
+        """Add a physics term beside the scene's: an object with ``name`` and
+        ``add_rates(sim, a, dh)``, optional ``dt_limit(sim) -> float`` (s),
+        ``after_step(sim)`` and ``on_permute(order)`` (``sph_server.terms.LegacyTerm``);
+        it runs after the scene's terms."""
+        wrapped = LegacyTerm(term)
         if any(t.name == term.name for t in self.terms):
             raise ValueError(f"a term named {term.name!r} is already registered")
-        self.terms.append(term)
+        self.terms.append(wrapped)
+        self._connect_terms()
         self._rates_valid = False
 
     def set_heat_source(self, q_source) -> None:
@@ -486,8 +497,7 @@ class Simulation:
         self._n_alloc = -1
         self._allocate()
         for term in self.terms:
-            if hasattr(term, "on_permute"):
-                term.on_permute(order)
+            term.on_permute(order)
         for fn in self._permute_listeners:
             fn(order)
 
@@ -556,89 +566,15 @@ class Simulation:
         gh = self.ghosts
         if gh is not None:  # the ghosts' fields follow their sources (phase change, sources)
             gh.refresh(self._real, (self.mobile, self.heat_free))
-        if self.has_thermal and (self.heat_on or self.terms or self.elastic):
+        if self._T_each_eval:
             self._thermal(p.h)
-        T_cond = p.T if self.has_thermal else _EMPTY1
-        # the planes and c depend on positions and heat_bc only: kept while nothing moves
-        # (recomputed after every neighbour build, reordering and refresh)
-        geometry = self.heat_corrected and (self._anything_moves or not self._geometry_valid)
-        if geometry:
-            surface_planes(p.x, p.m, p.rho, p.heat_bc, self.nbr_start, self.nbr_idx, self.h,
-                           self.kernel, self.sigma, self.plane_n, self.plane_d)
-            if gh is not None:  # ghost rows have no neighbour list: their planes are their sources'
-                gh.copy_vector(self.plane_n)
-                gh.copy_scalar(self.plane_d)
-        if self.heat_corrected:
-            wall_temperatures(p.x, p.m, p.rho, p.T, p.heat_bc, self.nbr_start, self.nbr_idx,
-                              self.h, self.kernel, self.sigma, self.T_cond)
-            if gh is not None:
-                gh.copy_scalar(self.T_cond)
-            T_cond = self.T_cond
-        if geometry and self.heat_normalised:
-            laplacian_normalisation(p.x, p.m, p.rho, p.heat_bc, self.plane_n, self.plane_d,
-                                    self.nbr_start, self.nbr_idx, self.h, self.kernel,
-                                    self.sigma, self.norm_c)
-            if gh is not None:
-                gh.copy_scalar(self.norm_c)
-        if geometry:
-            self._geometry_valid = True
-        if self.fluid_on:
-            with serial_below(p.n, SERIAL_BELOW_ROWS):
-                tait_pressures(p.rho, self.mobile, self.rho0, self.B, self.gamma, self.p_bg, p.p)
-            p_b = p.p
-            if self.elastic:
-                # solids report their elastic pressure in p; the melt sees the Adami one
-                self._solid_stress()
-                np.copyto(self.p_wall, p.p)
-                p_b = self.p_wall
-            if self._wall_rows is None:
-                self._wall_rows = boundary_rows_near_liquid(self.mobile, self.nbr_start,
-                                                            self.nbr_idx)
-            extrapolate_boundary_rows(p.x, p.v, p.rho, p_b, self.mobile, self._wall_rows,
-                                      self.nbr_start, self.nbr_idx, self.h, self.kernel,
-                                      self.sigma, self.gravity, self.rho0, self.B, self.gamma,
-                                      self.p_bg, self.no_slip, p_b, self.rho_eff, self.v_visc)
-            if gh is not None:  # ghost walls carry their sources' Adami state
-                gh.copy_scalar(p_b)
-                gh.copy_scalar(self.rho_eff)
-                gh.copy_vector(self.v_visc)
-            fluid_rates(p.x, p.v, p.m, p.rho, self.rho_eff, p_b, self.v_visc, self.mobile,
-                        self.nbr_start, self.nbr_idx, self.h, self.kernel, self.sigma, self.c0,
-                        self.alpha, self.nu, self.delta, self.gravity, self.rho0, self.B,
-                        self.gamma, self.heat_on, T_cond,
-                        self.k, p.heat_bc if self.has_thermal else _EMPTY_I8,
-                        self.plane_n, self.plane_d, self.norm_c,
-                        a, drho, dh if self.heat_on else _EMPTY1)
-            if self.elastic:
-                np.copyto(p.p, p_b, where=self.fixed)  # walls report their Adami pressure
-        else:
-            a[:] = 0.0
-            drho[:] = 0.0
-            if self.heat_on:
-                heat_rates(p.x, p.m, p.rho, T_cond, self.k, p.heat_bc, self.plane_n,
-                           self.plane_d, self.norm_c, self.nbr_start, self.nbr_idx, self.h,
-                           self.kernel, self.sigma, dh)
-            if self.elastic:
-                self._solid_stress()
-        if self.elastic:
-            fl = self.fluid_on
-            mr = self.multirate
-            solid_rates(p.x, p.v, p.m, p.rho, self.S, self.sig, self.R_as, self.solid,
-                        self.mobile, self.rho_eff if fl else _EMPTY1,
-                        self.p_wall if fl else _EMPTY1, self.v_visc if fl else _EMPTY2,
-                        self.nbr_start, self.nbr_idx, self.h, self.kernel, self.sigma,
-                        self.mu, self.c_solid, self.alpha_solid, self.n_as, self.w_dp,
-                        self.c0, self.alpha, self.nu, self.gravity,
-                        PAIRS_COUPLING if mr else PAIRS_ALL, a,
-                        _EMPTY1 if mr else drho, _EMPTY3 if mr else dS)
-            if mr and fast:
-                self._solid_fast_rates(self.a_fast, self.drho_fast, self.dS, p.T)
-        if self.has_thermal and not self.heat_on:
+        a[:] = 0.0  # every term adds (the melt's and conduction's kernels overwrite)
+        drho[:] = 0.0
+        if self.has_thermal:
             dh[:] = 0.0
-        if self.heat_source_on:
-            dh += np.where(self.heat_free.view(bool), p.q_source, 0.0)
+        r = Rates(a, drho, dh if self.has_thermal else None, dS, fast)
         for term in self.terms:
-            term.add_rates(self, a, dh if self.has_thermal else None)
+            term.add_rates(self, r)
         if gh is not None:  # ghosts move and heat exactly as their mirrored sources
             gh.copy_vector(a)
             gh.copy_scalar(drho)
@@ -651,25 +587,9 @@ class Simulation:
         """Current dt limits, name -> s (see ``sph_server.integrator``)."""
         sv = self.scene.solver
         lim = {}
-        vmax, amax = max_speed_accel(self.particles.v, self.a, self.moving)
-        if self.fluid_on and np.any(self.mobile):
-            lim["acoustic"] = sv.cfl * self.h / (self.c0 + vmax)
-            if amax > 0:
-                lim["force"] = sv.force_factor * math.sqrt(self.h / amax)
-            if self.nu > 0:
-                lim["viscous"] = sv.viscous_factor * self.h ** 2 / self.nu
-        if self.elastic and self.n_solid > 0:
-            # with substeps the melt step may hold up to substeps_cap of the solid's steps
-            lim["elastic"] = self.substeps_cap * self._elastic_dt(vmax) if self.multirate \
-                else self._elastic_dt(vmax)
-            if amax > 0 and "force" not in lim:
-                lim["force"] = sv.force_factor * math.sqrt(self.h / amax)
-        if self.heat_on:
-            lim["diffusion"] = diffusion_dt(self.h, self.particles.rho, self.k, self.c,
-                                            self.particles.heat_bc, sv.diffusion_factor)
         for term in self.terms:
-            if hasattr(term, "dt_limit"):
-                lim[term.name] = float(term.dt_limit(self))
+            for name, dt in term.dt_limits(self).items():
+                lim.setdefault(name, dt)  # "force": the melt's and the solid's are the same
         if sv.dt_max < math.inf:
             lim["dt_max"] = sv.dt_max
         return lim
@@ -882,10 +802,24 @@ class Simulation:
                 return name, idx // (arr.shape[1] if arr.ndim == 2 else 1)
         return None
 
-    def advance_to(self, t_end: float) -> None:
-        """Step until ``t == t_end`` exactly (the last step is shortened)."""
+    def advance(self, t_limit: float = math.inf) -> float:
+        """One step of the whole physics: :meth:`step` (predict, every term's rates, correct),
+        then every term's ``book_step`` and ``after_step`` (phase change, deletion,
+        redeposit, bookkeeping); returns the dt taken (s)."""
+        dt = self.step(t_limit)
+        for term in self.terms:
+            term.book_step(self, dt)
+        for term in self.terms:
+            term.after_step(self)
+        return dt
+
+    def advance_to(self, t_end: float, stop=None) -> None:
+        """:meth:`advance` until ``t == t_end`` exactly (the last step is shortened) or
+        ``stop()`` says so after a step."""
         while self.t < t_end:
-            self.step(t_limit=t_end)
+            self.advance(t_limit=t_end)
+            if stop is not None and stop():
+                break
 
     # ------------------------------------------------------------------ state
     @_with_ghost_rows

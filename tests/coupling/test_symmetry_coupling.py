@@ -53,8 +53,8 @@ def test_folded_sources_equal_the_full_deposit(tmp_path):
     intensity = 1e9 * np.exp(-np.sum(cent[:, :2] ** 2, axis=1) / 1e-8)
     qf = np.zeros(full.sim.particles.n)
     qq = np.zeros(quarter.sim.particles.n)
-    df = full._deposit(cent, areas, intensity, qf)
-    dq = quarter._deposit(cent, areas, intensity, qq)
+    df = full.heating._deposit(full.sim, cent, areas, intensity, qf)
+    dq = quarter.heating._deposit(quarter.sim, cent, areas, intensity, qq)
     assert df.deposited_W > 0 and np.isclose(dq.deposited_W, df.deposited_W, rtol=1e-12)
     pf, pq = full.sim.particles, quarter.sim.particles
     rows = _rows(pq.x, pf.x, full.sim.dx)
@@ -83,7 +83,7 @@ def test_melting_evaporating_quarter_equals_full(tmp_path):
         run._advance(8e-5)
         p = sim.particles
         state[run.full_factor] = (x0, ids[0].copy(), p.x.copy(), p.h.copy(), p.phase.copy(),
-                                  run.phase.evaporated_mass, sim.stats.steps)
+                                  run.phase.step.evaporated_mass, sim.stats.steps)
     x0f, idf, xf, hf, phf, evf, sf = state[1]
     x0q, idq, xq, hq, phq, evq, sq = state[4]
     assert sq == sf

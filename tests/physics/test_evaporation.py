@@ -118,8 +118,9 @@ def _ablate(dx, q, t_end, nx=3, nz=None):
     the evaporated mass after each step, and the simulation."""
     nz = nz or int(round(1.2e-3 / dx))
     sim = _block(dx, nx, nz)
-    sim.register_term(HeatingLimit(sim.params_table, evaporation="mass_flux"))
-    step = PhaseChangeStep(sim)
+    # the scene's own terms: the heating limit and the phase change (mass-flux evaporation)
+    assert sim.term("heating_limit").mass_flux
+    step = sim.term("phase_change").step
     c = (np.arange(nx) + 0.5) * dx
     cent = np.array([[a, b, -0.5 * dx] for a in c for b in c])
     areas = np.full(len(cent), dx * dx)

@@ -175,9 +175,6 @@ def _drop_scene(planes, n=8, dx=4.0e-5):
 def test_surface_tension_quarter_equals_full():
     """A liquid cube pulled round by CSF surface tension and Marangoni (a temperature
     gradient): the three passes (colour gradient, curvature, force) see mirrored ghosts."""
-    from sph_server.materials import load_material
-    from sph_server.surface_tension import SurfaceTensionCSF
-
     out = {}
     for pl in ((), ("x", "y")):
         sim = Simulation.from_scene(_drop_scene(pl))
@@ -185,7 +182,7 @@ def test_surface_tension_quarter_equals_full():
         # warmer at the top: a Marangoni flow (symmetric about the z axis)
         p.h[:] += 2e4 * (p.x[:, 2] / 1.6e-4)
         sim.refresh()
-        sim.register_term(SurfaceTensionCSF.from_material(load_material("iron"), marangoni=True))
+        assert sim.term("surface_tension").marangoni  # the scene's own term
         out[pl] = (_run_tracked(sim, 1e-5), sim)
     (x0f, xf), full = out[()]
     (x0q, xq), quarter = out[("x", "y")]

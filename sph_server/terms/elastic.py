@@ -1,0 +1,74 @@
+"""The thermo-elastic solid (kind ``solid``, ``[physics] solid``).
+
+* ``elastic`` — solid particles (kind 0, phase solid) move as a thermo-elastic SPH solid:
+  Hooke's law with the Jaumann rate, thermal strain and the artificial stress [GMS01]
+  (``sph_server.elastic_solid``: formulas and sources); the melt sees them as moving Adami
+  walls and they take the reaction pair by pair.  Its integrated state (the deviatoric stress
+  ``S``, its stress-free ``rho_free``, ``T_free``) lives beside x, v, rho in the Simulation,
+  which integrates it (and, with ``[solver] solid_substeps``, in substeps:
+  ``Simulation._multirate_step``).
+* ``rigid`` — the "none" of this kind: solid particles stay fixed, are walls for the melt
+  (``sph_server.terms.fluid``) and only conduct heat.
+
+Time-step limit ``elastic`` cfl h / (c_p + |v|max) (times the substep cap with substeps)
+and ``force`` when the melt gives none.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sph_server.elastic_solid import PAIRS_ALL, PAIRS_COUPLING, solid_rates
+from sph_server.integrator import max_speed_accel
+from sph_server.terms import Field, TermBase, term
+
+_EMPTY1 = np.empty(0, dtype=np.float64)
+_EMPTY2 = np.empty((0, 0), dtype=np.float64)
+_EMPTY3 = np.empty((0, 0, 0), dtype=np.float64)
+
+
+@term("solid", "elastic")
+class ElasticSolid(TermBase):
+    """Rates of the elastic solid and the melt-solid pairs (module docstring)."""
+
+    name = "elastic"
+    reads_temperature = True
+    fields = (Field("S", "(n, dim, dim)", "Pa"), Field("rho_free", "(n,)", "kg/m^3"),
+              Field("T_free", "(n,)", "K"))
+
+    def __init__(self, scene, sim):
+        pass
+
+    def add_rates(self, sim, r):
+        p = sim.particles
+        fl = sim.fluid_on
+        if not fl:
+            sim._solid_stress()  # with the melt on, its term has done this before its walls
+        mr = sim.multirate
+        solid_rates(p.x, p.v, p.m, p.rho, sim.S, sim.sig, sim.R_as, sim.solid,
+                    sim.mobile, sim.rho_eff if fl else _EMPTY1,
+                    sim.p_wall if fl else _EMPTY1, sim.v_visc if fl else _EMPTY2,
+                    sim.nbr_start, sim.nbr_idx, sim.h, sim.kernel, sim.sigma,
+                    sim.mu, sim.c_solid, sim.alpha_solid, sim.n_as, sim.w_dp,
+                    sim.c0, sim.alpha, sim.nu, sim.gravity,
+                    PAIRS_COUPLING if mr else PAIRS_ALL, r.a,
+                    _EMPTY1 if mr else r.drho, _EMPTY3 if mr else r.dS)
+        if mr and r.fast:
+            sim._solid_fast_rates(sim.a_fast, sim.drho_fast, sim.dS, p.T)
+
+    def dt_limits(self, sim):
+        if sim.n_solid <= 0:
+            return {}
+        sv = sim.scene.solver
+        vmax, amax = max_speed_accel(sim.particles.v, sim.a, sim.moving)
+        # with substeps the melt step may hold up to substeps_cap of the solid's steps
+        lim = {"elastic": sim.substeps_cap * sim._elastic_dt(vmax) if sim.multirate
+               else sim._elastic_dt(vmax)}
+        if amax > 0:
+            lim["force"] = sv.force_factor * math.sqrt(sim.h / amax)
+        return lim
+
+
+term("solid", "rigid")(lambda scene, sim: None)  # the "none" of this kind

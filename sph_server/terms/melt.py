@@ -1,0 +1,108 @@
+"""After-step physics of the melt and the heating limit (paper §2.1).
+
+* kind ``phase_change``: ``enthalpy`` (evaporation by deletion once a particle has taken up
+  all of H_v, the paper's §2.1 as written) or ``enthalpy_mass_flux`` (``[physics]
+  evaporation = "mass_flux"``: the vapour mass leaves every particle in the evaporation
+  range after each step) — T, phase and transitions from the enthalpy after every step,
+  with the evaporated mass and energy booked (``sph_server.melt_physics.PhaseChangeStep``,
+  ``sph_server.phase_change``); ``none``.
+* kind ``ejection``: ``bounding_box`` — spatter beyond the scene's boxes (widened by 20 dx)
+  is deleted and its mass and enthalpy booked (``sph_server.melt_physics.EjectionLimit``);
+  on in exchange-window runs with a melt; ``none``.
+* kind ``heating_limit``: ``latent_fraction`` — dt ≤ f · min(H_f, 100 K c_s) / |dh/dt|max
+  (``sph_server.melt_physics.HeatingLimit``), on with a laser or phase change; ``none``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sph_server.melt_physics import EjectionLimit, HeatingLimit, PhaseChangeStep
+from sph_server.symmetry import plane_axes
+from sph_server.terms import TermBase, term
+
+
+class PhaseChange(TermBase):
+    """Phase transitions and evaporation after every step (module docstring)."""
+
+    kind = "phase_change"
+    name = "phase_change"
+
+    def __init__(self, scene, sim):
+        self.method = "enthalpy_mass_flux" if scene.physics.evaporation == "mass_flux" else "enthalpy"
+        self.step = PhaseChangeStep(sim, scene.physics.evaporation)
+
+    def after_step(self, sim):
+        self.step(sim)
+
+    def totals(self) -> list:
+        """[evaporated mass kg, energy J, deleted count] (simulated part)."""
+        s = self.step
+        return [s.evaporated_mass, s.evaporated_energy, s.evaporated_count]
+
+    def restore(self, totals):
+        s = self.step
+        s.evaporated_mass, s.evaporated_energy, s.evaporated_count = totals[:3]
+
+
+for _method in ("enthalpy", "enthalpy_mass_flux"):
+    term("phase_change", _method)(PhaseChange)
+term("phase_change", "none")(lambda scene, sim: None)
+
+
+def box_bounds(scene, all_boxes=False):
+    """Bounding box (lower (dim,), upper (dim,) m) of the scene's boxes (without walls unless
+    ``all_boxes``, when there are others), mirrored across the symmetry planes."""
+    boxes = list(scene.boxes)
+    if not all_boxes:
+        boxes = [b for b in boxes if b.kind != "wall"] or boxes
+    lo = np.min([b.lower for b in boxes], axis=0)
+    hi = np.max([b.upper for b in boxes], axis=0)
+    dom = scene.sections.get("domain")
+    for a in plane_axes(tuple(dom.symmetry) if dom is not None else ()):
+        lo[a] = -hi[a]  # the full body: the boxes and their mirror images
+    return lo, hi
+
+
+@term("ejection", "bounding_box")
+class Ejection(TermBase):
+    """Deletes and books the spatter that left the scene's region (module docstring)."""
+
+    name = "ejection"
+
+    def __init__(self, scene, sim):
+        lo, hi = box_bounds(scene, all_boxes=True)
+        self.limit = EjectionLimit(lo, hi, margin=20 * sim.dx)
+
+    def after_step(self, sim):
+        self.limit(sim)
+
+    def totals(self) -> list:
+        e = self.limit
+        return [e.ejected_mass, e.ejected_energy, e.ejected_count]
+
+    def restore(self, totals):
+        e = self.limit
+        e.ejected_mass, e.ejected_energy, e.ejected_count = totals[:3]
+
+
+term("ejection", "none")(lambda scene, sim: None)
+
+
+@term("heating_limit", "latent_fraction")
+class LatentHeatingLimit(HeatingLimit, TermBase):
+    """The ``heating`` time-step limit (``sph_server.melt_physics.HeatingLimit``)."""
+
+    def __init__(self, scene, sim):
+        ph = scene.physics
+        HeatingLimit.__init__(self, sim.params_table, scene.solver.heating_fraction,
+                              evaporation=ph.evaporation if ph.phase_change else "enthalpy")
+
+    def add_rates(self, sim, r):
+        return None
+
+    def dt_limits(self, sim):
+        return {self.name: float(self.dt_limit(sim))}
+
+
+term("heating_limit", "none")(lambda scene, sim: None)
