@@ -169,9 +169,9 @@ def main(argv=None) -> int:
     from benchmarks.bitwise import _scene_copy
 
     if args.threads:
-        import sph_server.runner as runner
+        import sph_server.run.loop as run_loop
 
-        runner._choose_threads = lambda n: numba.set_num_threads(args.threads)
+        run_loop.choose_threads = lambda n: numba.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory(prefix="keyhole-weldstep-") as tmp:
         tmp = Path(tmp)
         scene_path = _scene_copy(f"{args.scene}@{args.end}", tmp)

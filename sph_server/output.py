@@ -1,4 +1,4 @@
-"""Run output: VTK particle frames + .pvd series, checkpoints, resolved scene, run_scene.
+"""Run output: VTK particle frames + .pvd series, checkpoints, resolved scene, run folders.
 
 * Frames: ``frames/particles_NNNNNN.vtu`` (VTK XML unstructured grid of vertex cells,
   written by meshio) with every particle field as point data (2D positions and vectors
@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 import platform
 import time
@@ -401,137 +400,3 @@ class WallClock:
 
     def due(self) -> bool:
         return self.interval_s > 0 and time.monotonic() - self.t0 >= self.interval_s
-
-
-# ----------------------------------------------------------------------------- driver
-def _enthalpy_total(sim):
-    p = sim.particles
-    return float(np.sum(p.m * p.h)) if sim.has_thermal else 0.0
-
-
-def run_scene(scene_path, out_dir, resume: bool = False, *, force: bool = False,
-              checkpoint_wall_s: float | None = None) -> dict:
-    """Run a scene without laser to its end time, writing frames and checkpoints.
-
-    Parameters
-    ----------
-    scene_path : str or Path — scene TOML.
-    out_dir : str or Path — created if needed; everything is written inside it. A folder
-        that holds another run is refused (:class:`RunFolder`).
-    resume : bool — continue the run of this scene in ``out_dir`` (bit for bit).
-    force : bool — replace the run ``out_dir`` holds.
-    checkpoint_wall_s : float, s — overrides ``output.checkpoint_wall_s``.
-
-    Returns
-    -------
-    dict — the run summary (also written as ``out_dir/summary.json``): ``scene``,
-    ``sim_time_s``, ``wall_time_s``, ``steps``, ``exchanges`` (0), ``particles_initial``,
-    ``particles_evaporated`` (0), ``keyhole`` ([]), ``energy``, ``stability``, ``frames``,
-    ``checkpoint``.
-    """
-    from sph_server.scene import load_scene
-    from sph_server.simulation import Simulation
-
-    wall0 = time.perf_counter()
-    scene = load_scene(scene_path)
-    if scene.sections.get("laser") is not None:
-        raise ValueError(f"{scene_path}: run_scene runs scenes without [laser]; use the "
-                         "coupled server for this one")
-    out = Path(out_dir)
-    folder = RunFolder(out, scene, resume=resume, force=force)  # refuses before any write
-    frames_dir = out / "frames"
-    ckpt_path = out / CHECKPOINT_NAME
-    oc = scene.output
-    identity = scene_identity(scene)
-    if folder.resume_from is not None:
-        sim, meta = resume_state(ckpt_path, scene, lambda st, m: (
-            Simulation.from_state(scene, st, m["stats"]), m))
-        frame_idx, ckpt_idx = meta["frame_index"], meta["checkpoint_index"]
-        pvd = [tuple(e) for e in meta["pvd"]]
-        n_initial, h_initial = meta["particles_initial"], meta["enthalpy_initial_J"]
-    else:
-        sim = Simulation.from_scene(scene)
-        frame_idx, ckpt_idx, pvd = 0, 1, []
-        n_initial, h_initial = sim.particles.n, _enthalpy_total(sim)
-    folder.begin()
-    frames_dir.mkdir(parents=True, exist_ok=True)
-    write_resolved_scene(out, scene)
-    wall = WallClock(oc.checkpoint_wall_s if checkpoint_wall_s is None else checkpoint_wall_s)
-
-    def frame_time(k):
-        return k * oc.interval if oc.interval > 0 else (0.0 if k == 0 else scene.end_time)
-
-    def ckpt_time(k):
-        return k * oc.checkpoint_interval if oc.checkpoint_interval > 0 else scene.end_time
-
-    def write_frame():
-        nonlocal frame_idx
-        if oc.vtk:
-            name = f"particles_{frame_idx:06d}.vtu"
-            write_vtu(frames_dir / name, sim.particles, frame_fields(sim))
-            pvd.append((sim.t, f"frames/{name}"))
-            write_pvd(out / "particles.pvd", pvd)
-        frame_idx += 1
-
-    def checkpoint(next_index):
-        """Write the state; ``next_index`` is the next scheduled checkpoint's index (a
-        wall-clock checkpoint leaves the schedule as it is, so a resume steps the same)."""
-        nonlocal ckpt_idx
-        ckpt_idx = next_index
-        write_checkpoint(ckpt_path, sim, {
-            "scene_name": scene.name, "scene_sha256": identity, "frame_index": frame_idx,
-            "checkpoint_index": ckpt_idx, "pvd": pvd, "particles_initial": n_initial,
-            "enthalpy_initial_J": h_initial})
-        wall.reset()
-
-    try:
-        if folder.resume_from is None:
-            write_frame()
-        end = scene.end_time
-        eps = 1e-12 * end
-        while sim.t < end - eps:
-            t_next = min(frame_time(frame_idx), ckpt_time(ckpt_idx), end)
-            while sim.t < t_next:  # Simulation.advance_to, with the wall-clock checkpoints
-                sim.step(t_limit=t_next)
-                if wall.due() and sim.t < t_next:
-                    checkpoint(ckpt_idx)
-            if sim.t >= frame_time(frame_idx) - eps or sim.t >= end - eps:
-                write_frame()
-            if sim.t >= ckpt_time(ckpt_idx) - eps or sim.t >= end - eps:
-                checkpoint(ckpt_idx + 1)
-
-        st = sim.stats.as_dict()
-        planes = sim.ghosts is not None and scene.sections["domain"].symmetry
-        full = 2 ** len(planes) if planes else 1  # symmetry planes: simulated part -> full body
-        summary = {
-            "scene": scene.name,
-            "sim_time_s": sim.t,
-            "wall_time_s": time.perf_counter() - wall0,
-            "steps": st["steps"],
-            "exchanges": 0,
-            "particles_initial": n_initial,
-            "particles_evaporated": 0,
-            "keyhole": [],
-            "energy": {"laser_J": 0.0, "absorbed_J": 0.0,
-                       "enthalpy_gain_J": full * (_enthalpy_total(sim) - h_initial),
-                       "evaporated_J": 0.0, "residual_rel": None},
-            "stability": {"smallest_dt": st["smallest_dt"], "rejected_steps": st["rejected_steps"],
-                          "governing": st["governing"], "warnings": st["warnings"],
-                          **({"solid_substeps": st["solid_substeps"]}
-                             if "solid_substeps" in st else {})},
-            "frames": frame_idx,
-            "checkpoint": str(ckpt_path),
-        }
-        if planes:
-            summary["symmetry"] = {"planes": list(planes), "full_body_factor": full,
-                                   "energies_and_masses": "full body (the simulated part x M)",
-                                   "particle_counts": "simulated part"}
-        for key, val in list(summary["energy"].items()):
-            if isinstance(val, float) and not math.isfinite(val):
-                raise RuntimeError(f"summary energy.{key} is not finite: {val}")
-        _atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
-    except BaseException as exc:
-        folder.finish("failed", f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__)
-        raise
-    folder.finish("done")
-    return summary

@@ -971,10 +971,3 @@ def _particles_from_scene(scene, materials, params_table):
     for x, fields in chunks:
         parts.add(x, **fields)
     return parts
-
-
-def run_scene(scene_path, out_dir, resume: bool = False) -> dict:
-    """Run a scene without laser (see :func:`sph_server.output.run_scene`)."""
-    from sph_server.output import run_scene as _run_scene
-
-    return _run_scene(scene_path, out_dir, resume=resume)

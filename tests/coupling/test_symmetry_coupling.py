@@ -79,7 +79,7 @@ def test_melting_evaporating_quarter_equals_full(tmp_path):
         r2 = p.x[:, 0] ** 2 + p.x[:, 1] ** 2
         sim.set_heat_source(3e11 * np.exp(-2 * r2 / 1.0e-4 ** 2) * (p.x[:, 2] > -5e-5)
                             * (p.kind == 0))
-        run._absorbed_W = 0.0
+        run.heating.absorbed_W = 0.0
         run._advance(8e-5)
         p = sim.particles
         state[run.full_factor] = (x0, ids[0].copy(), p.x.copy(), p.h.copy(), p.phase.copy(),

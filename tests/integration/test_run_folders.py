@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sph_server.output import CheckpointError, RunFolderError, read_checkpoint, run_scene
+from sph_server.output import CheckpointError, RunFolderError, read_checkpoint
+from sph_server.run import run_scene
 
 from .helpers import ENV, kill_all
 

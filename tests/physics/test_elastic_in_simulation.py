@@ -301,7 +301,7 @@ def test_shipped_expansion_scene(tmp_path):
     frame has expanded by alpha dT within 5 % (measured 0.988) with the ringing damped."""
     import meshio
 
-    from sph_server.output import run_scene
+    from sph_server.run import run_scene
     from sph_server.scene import load_scene
 
     path = Path(__file__).resolve().parents[2] / "scenes" / "thermal_expansion_block.toml"

@@ -234,7 +234,7 @@ def test_summary_reports_the_substeps(tmp_path):
     """``scenes/thermal_expansion_block.toml`` cut to 1e-6 s with ``solid_substeps = 16``
     through ``run_scene``: ``summary.json``'s ``stability.solid_substeps`` holds max 16 and
     the mean (the last step, shortened to the end time, may hold fewer)."""
-    from sph_server.output import run_scene
+    from sph_server.run import run_scene
 
     text = (ROOT / "scenes" / "thermal_expansion_block.toml").read_text()
     text = re.sub(r"(?m)^end_time\s*=.*$", "end_time = 1.0e-6", text)

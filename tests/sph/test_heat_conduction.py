@@ -11,7 +11,8 @@ from sph_server.enthalpy import enthalpy_from_temperature
 from sph_server.heat_conduction import heat_rates
 from sph_server.kernels import WENDLAND_C2, kernel_sigma
 from sph_server.neighbours import build_cell_list
-from sph_server.output import read_checkpoint, run_scene
+from sph_server.output import read_checkpoint
+from sph_server.run import run_scene
 from sph_server.scene import scene_from_dict
 from sph_server.simulation import Simulation
 

@@ -5,7 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sph_server.output import CheckpointError, read_checkpoint, run_scene, write_checkpoint
+from sph_server.output import CheckpointError, read_checkpoint, write_checkpoint
+from sph_server.run import run_scene
 from sph_server.scene import load_scene
 from sph_server.simulation import Simulation
 

@@ -1,0 +1,18 @@
+"""Running a scene: the one loop for every scene and what it needs around it.
+
+* :mod:`sph_server.run.loop` — :class:`~sph_server.run.loop.Run`, window by window to the
+  end time (exchange windows with the ray tracer, or output windows), and ``run_scene``;
+* :mod:`sph_server.run.surface` — the surface near the beam the tracer sees, and its motion;
+* :mod:`sph_server.run.beam` — the beam's path, the plate's original surface, the welcome;
+* :mod:`sph_server.run.summary` — ``summary.json``;
+* :mod:`sph_server.run.optics_table` — a user's optics CSV.
+
+``sph_server.runner.run`` wires a run to the exchange server.
+"""
+
+
+def run_scene(*args, **kwargs):
+    """:func:`sph_server.run.loop.run_scene` (a scene without laser, no server)."""
+    from sph_server.run.loop import run_scene as _run_scene
+
+    return _run_scene(*args, **kwargs)
