@@ -2,24 +2,22 @@
 
 ``Simulation`` ties together the four separate things (SPHinXsys): particle storage
 (``sph_server.particles``), neighbour relations (``sph_server.neighbours``), local physics
-(``wcsph``, ``boundary``, ``heat_conduction`` and registered terms) and the execution
-loop (``integrator``).
+(the scene's terms, ``sph_server.terms``) and the execution loop (``integrator``)::
 
-Plugging in physics (the surface-tension, recoil, phase-change and coupling modules)::
+    sim = Simulation.from_scene(scene)   # the terms from build_terms(scene, sim)
+    sim.set_heat_source(q)               # q : (n,) float64 W/kg, held until changed
+    sim.advance_to(t)                    # steps, each with every term's after-step
 
-    sim = Simulation.from_scene(scene)
-    sim.set_heat_source(q)            # q : (n,) float64 W/kg, held until changed
-    sim.register_term(MyTerm())       # MyTerm.name, MyTerm.add_rates(sim, a, dh)
-                                      # optional: MyTerm.dt_limit(sim) -> s,
-                                      #           MyTerm.on_permute(order)
-    sim.advance_to(t)
-
-``add_rates`` runs at every rate evaluation, after the built-in terms, and adds into
-``a : (n, dim) m/s^2`` (zero for non-mobile particles is the caller's duty) and
-``dh : (n,) W/kg`` (``None`` when the scene has no thermal state).  A term that is not
-registered is never called and allocates nothing; the built-in terms follow
-``[physics]`` the same way (fluid off: no pressure, wall or momentum arrays; heat
-conduction off: no conductivity arrays, no conduction loop).
+A step (:meth:`Simulation.step`) is: neighbours if the particles moved past half the skin,
+dt from every term's ``dt_limits``, predict, zero the rates and add every term's
+``add_rates`` (``sph_server.terms.KINDS`` order), correct (a non-finite state: undo, halve
+dt, retry); :meth:`Simulation.advance` then calls every term's ``book_step`` and
+``after_step`` (phase change, deletion, redeposit).  :meth:`register_term` adds a term
+beside the scene's (``sph_server.terms.LegacyTerm`` gives the older duck-typed interface
+the protocol).  A term that is off is never built and allocates nothing (fluid off: no
+pressure, wall or momentum arrays; heat conduction off: no conductivity arrays, no
+conduction loop).  Checkpoint state: ``sph_server.simulation_state``; the scene's boxes as
+particles: ``sph_server.scene_particles``.
 
 Solid particles (kind 0, phase solid) follow ``[physics] solid``:
 
@@ -71,8 +69,13 @@ from sph_server.integrator import (SERIAL_BELOW_ROWS, SolverError, correct, corr
 from sph_server.kernels import SUPPORT_FACTOR, kernel_code, kernel_sigma, kernel_w
 from sph_server.neighbours import build_cell_list, cell_order
 from sph_server.symmetry import ghosts_for_scene
+from sph_server.scene_particles import particles_from_scene, scene_materials
+from sph_server.simulation_state import restore_simulation, simulation_state
+from sph_server.step_stats import SimulationStats  # noqa: F401  (re-exported)
 from sph_server.terms import LegacyTerm, Rates, build_terms
-from sph_server.wcsph import tait_density
+
+# the scene's particles and material (tests import them from here by their former names)
+_particles_from_scene, _scene_materials = particles_from_scene, scene_materials
 
 _EMPTY1 = np.empty(0, dtype=np.float64)
 _EMPTY2 = np.empty((0, 0), dtype=np.float64)
@@ -103,54 +106,6 @@ def _with_ghost_rows(method):
             self.particles = self._real
 
     return wrapper
-
-
-class SimulationStats:
-    """Run statistics: steps, rejected steps, smallest dt, which limit governed dt."""
-
-    def __init__(self):
-        self.steps = 0
-        self.rejected_steps = 0
-        self.smallest_dt = math.inf
-        self.largest_dt = 0.0
-        self.governing = {}
-        self.neighbour_builds = 0
-        self.warnings = []
-        self.substep_steps = 0      # steps taken with solid substeps
-        self.substeps_total = 0     # their substeps, summed
-        self.substeps_max = 0
-
-    def as_dict(self) -> dict:
-        d = {
-            "steps": self.steps,
-            "rejected_steps": self.rejected_steps,
-            "smallest_dt": None if math.isinf(self.smallest_dt) else self.smallest_dt,
-            "largest_dt": self.largest_dt,
-            "governing": dict(self.governing),
-            "neighbour_builds": self.neighbour_builds,
-            "warnings": list(self.warnings),
-        }
-        if self.substep_steps:  # only runs with solver.solid_substeps > 1 carry the key
-            d["solid_substeps"] = {"max": self.substeps_max,
-                                   "mean": self.substeps_total / self.substep_steps,
-                                   "steps": self.substep_steps, "total": self.substeps_total}
-        return d
-
-    @classmethod
-    def from_dict(cls, d):
-        s = cls()
-        s.steps = int(d["steps"])
-        s.rejected_steps = int(d["rejected_steps"])
-        s.smallest_dt = math.inf if d["smallest_dt"] is None else float(d["smallest_dt"])
-        s.largest_dt = float(d["largest_dt"])
-        s.governing = {k: int(v) for k, v in d["governing"].items()}
-        s.neighbour_builds = int(d["neighbour_builds"])
-        s.warnings = list(d["warnings"])
-        if "solid_substeps" in d:
-            sub = d["solid_substeps"]
-            s.substep_steps, s.substeps_total = int(sub["steps"]), int(sub["total"])
-            s.substeps_max = int(sub["max"])
-        return s
 
 
 class Simulation:
@@ -216,8 +171,8 @@ class Simulation:
     @classmethod
     def from_scene(cls, scene) -> "Simulation":
         """Particles from the scene's boxes, physics from ``[physics]`` and ``[fluid]``."""
-        materials, params_table = _scene_materials(scene)
-        particles = _particles_from_scene(scene, materials, params_table)
+        materials, params_table = scene_materials(scene)
+        particles = particles_from_scene(scene, materials, params_table)
         sim = cls(scene, particles, materials, params_table)
         sim._initialise()
         return sim
@@ -824,150 +779,11 @@ class Simulation:
     # ------------------------------------------------------------------ state
     @_with_ghost_rows
     def state(self) -> dict:
-        """Everything needed to resume bit for bit (arrays and scalars)."""
-        st = {f"particle_{k}": v for k, v in self._real.state().items()}
-        if self.ghosts is not None:
-            st.update(self.ghosts.state())
-        st.update({
-            "rate_a": self.a.copy(), "rate_drho": self.drho.copy(), "rate_dh": self.dh.copy(),
-            "nbr_start": self.nbr_start.copy(), "nbr_idx": self.nbr_idx.copy(),
-            "scalars": np.array([self.t, self.dt, self._disp_bound]),
-            "heat_source_on": np.array(self.heat_source_on),
-        })
-        if self.elastic:
-            st.update({"solid_S": self.S.copy(), "rate_dS": self.dS.copy(),
-                       "solid_rho_free": self.rho_free.copy(),
-                       "solid_T_free": self.T_free.copy()})
-        if self.multirate:
-            st.update({"rate_a_solid": self.a_fast.copy(),
-                       "rate_drho_solid": self.drho_fast.copy()})
-        return st
+        """Everything needed to resume bit for bit (arrays and scalars;
+        ``sph_server.simulation_state``)."""
+        return simulation_state(self)
 
     @classmethod
     def from_state(cls, scene, state: dict, stats: dict | None = None) -> "Simulation":
         """Rebuild a simulation from :meth:`state` (same scene physics)."""
-        materials, params_table = _scene_materials(scene)
-        pstate = {k[len("particle_"):]: v for k, v in state.items() if k.startswith("particle_")}
-        dim = pstate["x"].shape[1]
-        if dim != scene.dim:
-            raise ValueError(f"checkpoint has dim {dim}, scene has dim {scene.dim}")
-        particles = P.Particles.from_state(dim, pstate)
-        sim = cls(scene, particles, materials, params_table)
-        if sim.ghosts is not None:
-            if "ghost_src" not in state:
-                raise ValueError("checkpoint has no symmetry ghosts: it was written without "
-                                 "domain.symmetry, the scene asks for it")
-            sim.ghosts.restore(particles, state)
-            sim.particles = sim.ghosts.view(particles)
-        sim._allocate()
-        if sim.elastic:
-            if "solid_S" not in state:
-                raise ValueError("checkpoint has no solid stress: it was written with "
-                                 "physics.solid = 'rigid', the scene asks for 'elastic'")
-            sim.S[:] = state["solid_S"]
-            sim.dS[:] = state["rate_dS"]
-            sim.rho_free[:] = state["solid_rho_free"]
-            sim.T_free[:] = state["solid_T_free"]
-        sim._update_masks()
-        sim.a[:] = state["rate_a"]
-        sim.drho[:] = state["rate_drho"]
-        if sim.has_thermal:
-            sim.dh[:] = state["rate_dh"]
-            sim._thermal(sim.particles.h)
-        sim.nbr_start = np.array(state["nbr_start"], dtype=np.int64)
-        sim._nbr_buffer = np.empty(int(state["nbr_idx"].shape[0] * 1.2) + 16, dtype=np.int32)
-        sim.nbr_idx = sim._nbr_buffer[: state["nbr_idx"].shape[0]]
-        sim.nbr_idx[:] = state["nbr_idx"]
-        sim._wall_rows = None
-        sim.t, sim.dt, sim._disp_bound = (float(v) for v in state["scalars"])
-        sim.heat_source_on = bool(state["heat_source_on"])
-        sim._rates_valid = True
-        if sim.multirate and "rate_a_solid" in state:
-            sim.a_fast[:] = state["rate_a_solid"]
-            sim.drho_fast[:] = state["rate_drho_solid"]
-        elif sim.elastic and sim.multirate != ("rate_a_solid" in state):
-            # written with another solver.solid_substeps: its rates split the solid's force
-            # otherwise; evaluate them afresh (the resume is then not bit for bit)
-            sim._rates_valid = False
-        if stats is not None:
-            sim.stats = SimulationStats.from_dict(stats)
-        sim.particles = particles
-        return sim
-
-
-# ---------------------------------------------------------------------- scene helpers
-def _scene_materials(scene):
-    """Materials and their thermo params table (None when the scene has no material)."""
-    if scene.material is None:
-        return (), None
-    from sph_server.enthalpy import thermo_params_table
-    from sph_server.materials import load_material
-
-    mat = load_material(scene.material_path())
-    return (mat,), thermo_params_table([mat])
-
-
-def _lattice(lower, upper, dx):
-    axes = []
-    for lo, hi in zip(lower, upper):
-        n = int(math.floor((hi - lo) / dx + 1e-6))
-        axes.append(lo + (np.arange(n) + 0.5) * dx)
-    grids = np.meshgrid(*axes, indexing="ij")
-    return np.stack([g.reshape(-1) for g in grids], axis=1)
-
-
-def _particles_from_scene(scene, materials, params_table):
-    dim, dx = scene.dim, scene.solver.dx
-    mat = materials[0] if materials else None
-    fl = scene.fluid
-    rho0 = fl.rho0 if fl.rho0 is not None else (mat.rho_l if mat else 1.0)
-    gamma = fl.gamma
-    B = rho0 * fl.c0 ** 2 / gamma if fl.c0 else 0.0
-    parts = P.Particles(dim, 0)
-    vol = dx ** dim
-    if params_table is not None:
-        from sph_server.enthalpy import enthalpy_from_temperature
-    heat_code = {"free": P.HEAT_FREE, "fixed": P.HEAT_FIXED, "adiabatic": P.HEAT_ADIABATIC}
-    chunks = []
-    for ib, box in enumerate(scene.boxes):
-        x = _lattice(box.lower, box.upper, dx)
-        if box.cut_lower is not None:
-            inside = np.all((x >= np.array(box.cut_lower)) & (x < np.array(box.cut_upper)), axis=1)
-            x = x[~inside]
-        if x.shape[0] == 0:
-            raise ValueError(f"{scene.path}: box[{ib}] holds no particle at dx = {dx}")
-        if box.kind == "fluid":
-            rho_b = box.density if box.density is not None else rho0
-            if box.hydrostatic:
-                if B <= 0:
-                    raise ValueError(f"{scene.path}: box[{ib}].hydrostatic needs fluid.c0")
-                depth = box.upper[-1] - x[:, -1]
-                g = fl.g if scene.physics.gravity else 0.0
-                rho = np.array([tait_density(rho0 * g * d + fl.background_pressure, rho0, B,
-                                             gamma, fl.background_pressure) for d in depth])
-            else:
-                rho = np.full(x.shape[0], rho_b)
-            kind, phase = P.KIND_FLUID, P.PHASE_LIQUID
-        elif box.kind == "solid":
-            if box.density is None and mat is None:
-                raise ValueError(f"{scene.path}: box[{ib}].density is required for a solid "
-                                 "box when no material is given")
-            rho = np.full(x.shape[0], box.density if box.density is not None else mat.rho_s)
-            kind, phase = P.KIND_FLUID, P.PHASE_SOLID
-        else:
-            rho_w = box.density if box.density is not None else (
-                rho0 if scene.physics.fluid or mat is None else mat.rho_s)
-            rho = np.full(x.shape[0], rho_w)
-            kind, phase = P.KIND_WALL, P.PHASE_SOLID
-        fields = dict(m=rho * vol, rho=rho, kind=kind, phase=phase, T=box.temperature,
-                      heat_bc=heat_code[box.heat], volume0=vol, material=0)
-        if params_table is not None:
-            fields["h"] = enthalpy_from_temperature(box.temperature, params_table[0])
-        if box.velocity is not None:
-            fields["v"] = np.array(box.velocity)
-        chunks.append((x, fields))
-    total = sum(c[0].shape[0] for c in chunks)
-    parts = P.Particles(dim, total)
-    for x, fields in chunks:
-        parts.add(x, **fields)
-    return parts
+        return restore_simulation(cls, scene, state, stats)

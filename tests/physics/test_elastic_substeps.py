@@ -153,7 +153,9 @@ def melt_pool_plate(substeps="auto"):
                                      "heat_conduction": True, "laminar_viscosity": True,
                                      "evaporation": "enthalpy"},
                fluid={"c0": 50.0, "rho0": IRON.rho_s, "nu": 1e-4},
-               solver={"solid_substeps": substeps})
+               # the scene's heating limit (a phase-change scene has one) loosened so that the
+               # melt's acoustic limit sets dt, as the ~100 substeps per step below assume
+               solver={"solid_substeps": substeps, "heating_fraction": 1.0})
     sim = Simulation.from_scene(sc)
     p = sim.particles
     spot = (np.abs(p.x[:, 0] - 0.5 * nx * DX) < 2 * DX) & (p.x[:, 1] > (ny - 2) * DX)

@@ -10,6 +10,7 @@ from sph_server.recoil_force import RecoilPressure
 from sph_server.scene import scene_from_dict
 from sph_server.simulation import Simulation
 from sph_server.surface_detection import detect_surface
+from sph_server.terms import Rates
 
 DX = 25e-6
 
@@ -27,6 +28,11 @@ def _pool(mode):
     return sim
 
 
+def _recoil_rates(term, sim, a, dh):
+    """The scene's recoil term alone: its add_rates into a (n, 3) with the enthalpy rates dh."""
+    term.add_rates(sim, Rates(a, np.zeros(a.shape[0]), dh, np.zeros((0, 0, 0))))
+
+
 @pytest.mark.parametrize("mode", ["eq4", "increment"])
 def test_recoil_pushes_the_top_layer_down_with_p_s_times_area(mode):
     sim = _pool(mode)
@@ -39,12 +45,13 @@ def test_recoil_pushes_the_top_layer_down_with_p_s_times_area(mode):
     p.h[top] = thermo[0, H_EV0] + excess
     p.phase[:] = 1
     sim.refresh_masks()
-    term = RecoilPressure([mat], thermo, 101325.0, mode=mode)
+    term = sim.term("recoil")  # the scene's own (physics.recoil = true)
+    assert isinstance(term, RecoilPressure) and term.mode_increment == (mode == "increment")
     sim.dt = 1e-7
     # eq. 4: the excess enthalpy over the step; rate form: the same power flowing in now
     dh = np.where(top, excess / sim.dt, 0.0)
     a = np.zeros((p.n, 3))
-    term.add_rates(sim, a, dh)
+    _recoil_rates(term, sim, a, dh)
     area = DX ** 2
     q = excess * p.m[inner] / sim.dt  # eq. 4 and the rate form agree here
     _, p_ref, conv = surface_state(q, np.full(q.shape, area), mat, 101325.0)
@@ -67,13 +74,12 @@ def test_recoil_pushes_the_top_layer_down_with_p_s_times_area(mode):
 
 def test_no_recoil_below_the_evaporation_range():
     sim = _pool("increment")
-    mat = load_material("iron")
-    term = RecoilPressure([mat], thermo_params_table([mat]))
+    term = sim.term("recoil")
     sim.particles.phase[:] = 1
     sim.refresh_masks()
     sim.dt = 1e-7
     a = np.zeros((sim.particles.n, 3))
-    term.add_rates(sim, a, np.full(sim.particles.n, 1e12))
+    _recoil_rates(term, sim, a, np.full(sim.particles.n, 1e12))
     assert not a.any() and not term.p_recoil.any()
 
 
@@ -86,13 +92,13 @@ def test_rate_form_does_not_depend_on_the_step_length():
     p.h[top] = thermo[0, H_EV0] + 0.3 * thermo[0, H_V]
     p.phase[:] = 1
     sim.refresh_masks()
-    term = RecoilPressure([mat], thermo)
+    term = sim.term("recoil")
     dh = np.where(top, 5e10, 0.0)
     out = []
     for dt in (1e-9, 3e-8, 1e-6):
         sim.dt = dt
         a = np.zeros((p.n, 3))
-        term.add_rates(sim, a, dh)
+        _recoil_rates(term, sim, a, dh)
         out.append(a.copy())
     assert np.array_equal(out[0], out[1]) and np.array_equal(out[1], out[2]) and out[0].any()
 

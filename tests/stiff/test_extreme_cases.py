@@ -27,7 +27,6 @@ from raytracer_client.tracer import trace
 from sph_server import enthalpy as en
 from sph_server.integrator import SolverError
 from sph_server.materials import load_material
-from sph_server.melt_physics import PhaseChangeStep
 from sph_server.scene import scene_from_dict
 from sph_server.simulation import Simulation
 from tests.direct_exchange import run_direct
@@ -319,6 +318,9 @@ def test_solid_to_vapour_in_one_step_conserves_energy():
     p = sim.particles
     params = sim.params_table[0]
     h_ev1 = en.h_evap_end(params)
+    # the stiff case that the scene's heating limit (a phase-change scene has one) keeps a run
+    # out of: without it the step is the diffusion limit's, whatever the source
+    sim.terms.remove(sim.term("heating_limit"))
     sim.refresh_neighbours()
     dt_expected = min(sim.time_step_limits().values())
     hot = int(np.argmin(np.sum((p.x - 3 * DX6) ** 2, axis=1)))
@@ -333,7 +335,7 @@ def test_solid_to_vapour_in_one_step_conserves_energy():
     E_in = dt * m_hot * q[hot]
     assert np.all(sim.particles.phase == 0)  # phase is only updated by the after-step
     assert sim.particles.h.max() > h_ev1
-    step = PhaseChangeStep(sim)
+    step = sim.term("phase_change").step  # the scene's own after-step
     n_ev = step(sim)
     p = sim.particles
     assert n_ev == 1 and p.n == n0 - 1
