@@ -2,24 +2,22 @@
 
 ``Simulation`` ties together the four separate things (SPHinXsys): particle storage
 (``sph_server.particles``), neighbour relations (``sph_server.neighbours``), local physics
-(``wcsph``, ``boundary``, ``heat_conduction`` and registered terms) and the execution
-loop (``integrator``).
+(the scene's terms, ``sph_server.terms``) and the execution loop (``integrator``)::
 
-Plugging in physics (the surface-tension, recoil, phase-change and coupling modules)::
+    sim = Simulation.from_scene(scene)   # the terms from build_terms(scene, sim)
+    sim.set_heat_source(q)               # q : (n,) float64 W/kg, held until changed
+    sim.advance_to(t)                    # steps, each with every term's after-step
 
-    sim = Simulation.from_scene(scene)
-    sim.set_heat_source(q)            # q : (n,) float64 W/kg, held until changed
-    sim.register_term(MyTerm())       # MyTerm.name, MyTerm.add_rates(sim, a, dh)
-                                      # optional: MyTerm.dt_limit(sim) -> s,
-                                      #           MyTerm.on_permute(order)
-    sim.advance_to(t)
-
-``add_rates`` runs at every rate evaluation, after the built-in terms, and adds into
-``a : (n, dim) m/s^2`` (zero for non-mobile particles is the caller's duty) and
-``dh : (n,) W/kg`` (``None`` when the scene has no thermal state).  A term that is not
-registered is never called and allocates nothing; the built-in terms follow
-``[physics]`` the same way (fluid off: no pressure, wall or momentum arrays; heat
-conduction off: no conductivity arrays, no conduction loop).
+A step (:meth:`Simulation.step`) is: neighbours if the particles moved past half the skin,
+dt from every term's ``dt_limits``, predict, zero the rates and add every term's
+``add_rates`` (``sph_server.terms.KINDS`` order), correct (a non-finite state: undo, halve
+dt, retry); :meth:`Simulation.advance` then calls every term's ``book_step`` and
+``after_step`` (phase change, deletion, redeposit).  :meth:`register_term` adds a term
+beside the scene's (``sph_server.terms.LegacyTerm`` gives the older duck-typed interface
+the protocol).  A term that is off is never built and allocates nothing (fluid off: no
+pressure, wall or momentum arrays; heat conduction off: no conductivity arrays, no
+conduction loop).  Checkpoint state: ``sph_server.simulation_state``; the scene's boxes as
+particles: ``sph_server.scene_particles``.
 
 Solid particles (kind 0, phase solid) follow ``[physics] solid``:
 
@@ -62,26 +60,26 @@ import math
 import numpy as np
 
 from sph_server import particles as P
-from sph_server.boundary import (boundary_rows_near_liquid, extrapolate_boundary_rows,
-                                 wall_temperatures)
-from sph_server.elastic_solid import (PAIRS_ALL, PAIRS_COUPLING, PAIRS_INTERNAL, elastic_moduli,
-                                      elastic_stress, solid_kick, solid_rates,
-                                      solid_substep_correct, solid_substep_predict,
-                                      update_solid_state)
-from sph_server.heat_conduction import (diffusion_dt, heat_rates, laplacian_normalisation,
-                                        surface_planes)
+from sph_server.elastic_solid import (PAIRS_INTERNAL, elastic_moduli, elastic_stress,
+                                      solid_kick, solid_rates, solid_substep_correct,
+                                      solid_substep_predict, update_solid_state)
 from sph_server.integrator import (SERIAL_BELOW_ROWS, SolverError, correct, correct_stress,
                                    first_nonfinite, max_speed_accel, predict, predict_stress,
                                    select_dt, serial_below)
 from sph_server.kernels import SUPPORT_FACTOR, kernel_code, kernel_sigma, kernel_w
 from sph_server.neighbours import build_cell_list, cell_order
 from sph_server.symmetry import ghosts_for_scene
-from sph_server.wcsph import fluid_rates, tait_density, tait_pressures
+from sph_server.scene_particles import particles_from_scene, scene_materials
+from sph_server.simulation_state import restore_simulation, simulation_state
+from sph_server.step_stats import SimulationStats  # noqa: F401  (re-exported)
+from sph_server.terms import LegacyTerm, Rates, build_terms
+
+# the scene's particles and material (tests import them from here by their former names)
+_particles_from_scene, _scene_materials = particles_from_scene, scene_materials
 
 _EMPTY1 = np.empty(0, dtype=np.float64)
 _EMPTY2 = np.empty((0, 0), dtype=np.float64)
 _EMPTY3 = np.empty((0, 0, 0), dtype=np.float64)
-_EMPTY_I8 = np.empty(0, dtype=np.int8)
 
 #: ``[solver] solid_substeps = "auto"``: at most this many solid substeps per melt step
 AUTO_SOLID_SUBSTEPS = 256
@@ -108,54 +106,6 @@ def _with_ghost_rows(method):
             self.particles = self._real
 
     return wrapper
-
-
-class SimulationStats:
-    """Run statistics: steps, rejected steps, smallest dt, which limit governed dt."""
-
-    def __init__(self):
-        self.steps = 0
-        self.rejected_steps = 0
-        self.smallest_dt = math.inf
-        self.largest_dt = 0.0
-        self.governing = {}
-        self.neighbour_builds = 0
-        self.warnings = []
-        self.substep_steps = 0      # steps taken with solid substeps
-        self.substeps_total = 0     # their substeps, summed
-        self.substeps_max = 0
-
-    def as_dict(self) -> dict:
-        d = {
-            "steps": self.steps,
-            "rejected_steps": self.rejected_steps,
-            "smallest_dt": None if math.isinf(self.smallest_dt) else self.smallest_dt,
-            "largest_dt": self.largest_dt,
-            "governing": dict(self.governing),
-            "neighbour_builds": self.neighbour_builds,
-            "warnings": list(self.warnings),
-        }
-        if self.substep_steps:  # only runs with solver.solid_substeps > 1 carry the key
-            d["solid_substeps"] = {"max": self.substeps_max,
-                                   "mean": self.substeps_total / self.substep_steps,
-                                   "steps": self.substep_steps, "total": self.substeps_total}
-        return d
-
-    @classmethod
-    def from_dict(cls, d):
-        s = cls()
-        s.steps = int(d["steps"])
-        s.rejected_steps = int(d["rejected_steps"])
-        s.smallest_dt = math.inf if d["smallest_dt"] is None else float(d["smallest_dt"])
-        s.largest_dt = float(d["largest_dt"])
-        s.governing = {k: int(v) for k, v in d["governing"].items()}
-        s.neighbour_builds = int(d["neighbour_builds"])
-        s.warnings = list(d["warnings"])
-        if "solid_substeps" in d:
-            sub = d["solid_substeps"]
-            s.substep_steps, s.substeps_total = int(sub["steps"]), int(sub["total"])
-            s.substeps_max = int(sub["max"])
-        return s
 
 
 class Simulation:
@@ -201,11 +151,14 @@ class Simulation:
         self.t = 0.0
         self.dt = 0.0
         self.stats = SimulationStats()
-        self.terms = []
         self._permute_listeners = []
         self.heat_source_on = False
         self._trial_dt = 0.0
         self._setup_physics()
+        #: the physics terms, in the order of ``sph_server.terms.KINDS`` (then those added
+        #: with :meth:`register_term`)
+        self.terms = build_terms(scene, self)
+        self._connect_terms()
         self.nbr_start = None
         self.nbr_idx = None
         self._nbr_buffer = None
@@ -218,8 +171,8 @@ class Simulation:
     @classmethod
     def from_scene(cls, scene) -> "Simulation":
         """Particles from the scene's boxes, physics from ``[physics]`` and ``[fluid]``."""
-        materials, params_table = _scene_materials(scene)
-        particles = _particles_from_scene(scene, materials, params_table)
+        materials, params_table = scene_materials(scene)
+        particles = particles_from_scene(scene, materials, params_table)
         sim = cls(scene, particles, materials, params_table)
         sim._initialise()
         return sim
@@ -408,14 +361,27 @@ class Simulation:
         self._rebuild_neighbours()
         self._rates_valid = False
 
+    def _connect_terms(self):
+        by_kind = {t.kind: t for t in self.terms}
+        fluid = by_kind.get("fluid")
+        if fluid is not None:  # the melt's pair loop carries the conduction sum
+            fluid.conduction = by_kind.get("conduction")
+        self._T_each_eval = self.has_thermal and any(t.reads_temperature for t in self.terms)
+
+    def term(self, kind: str):
+        """The term of ``kind`` (``sph_server.terms.KINDS``), or None when it is off."""
+        return next((t for t in self.terms if t.kind == kind), None)
+
     def register_term(self, term) -> None:
-        """Add a physics term: object with ``name`` and ``add_rates(sim, a, dh)``;
-        optional ``dt_limit(sim) -> float`` (s) and ``on_permute(order)``."""
-        if not hasattr(term, "name") or not callable(getattr(term, "add_rates", None)):
-            raise TypeError("a term needs a 'name' and an 'add_rates(sim, a, dh)' method")
+        """Add a physics term beside the scene's: an object with ``name`` and
+        ``add_rates(sim, a, dh)``, optional ``dt_limit(sim) -> float`` (s),
+        ``after_step(sim)`` and ``on_permute(order)`` (``sph_server.terms.LegacyTerm``);
+        it runs after the scene's terms."""
+        wrapped = LegacyTerm(term)
         if any(t.name == term.name for t in self.terms):
             raise ValueError(f"a term named {term.name!r} is already registered")
-        self.terms.append(term)
+        self.terms.append(wrapped)
+        self._connect_terms()
         self._rates_valid = False
 
     def set_heat_source(self, q_source) -> None:
@@ -486,8 +452,7 @@ class Simulation:
         self._n_alloc = -1
         self._allocate()
         for term in self.terms:
-            if hasattr(term, "on_permute"):
-                term.on_permute(order)
+            term.on_permute(order)
         for fn in self._permute_listeners:
             fn(order)
 
@@ -556,89 +521,15 @@ class Simulation:
         gh = self.ghosts
         if gh is not None:  # the ghosts' fields follow their sources (phase change, sources)
             gh.refresh(self._real, (self.mobile, self.heat_free))
-        if self.has_thermal and (self.heat_on or self.terms or self.elastic):
+        if self._T_each_eval:
             self._thermal(p.h)
-        T_cond = p.T if self.has_thermal else _EMPTY1
-        # the planes and c depend on positions and heat_bc only: kept while nothing moves
-        # (recomputed after every neighbour build, reordering and refresh)
-        geometry = self.heat_corrected and (self._anything_moves or not self._geometry_valid)
-        if geometry:
-            surface_planes(p.x, p.m, p.rho, p.heat_bc, self.nbr_start, self.nbr_idx, self.h,
-                           self.kernel, self.sigma, self.plane_n, self.plane_d)
-            if gh is not None:  # ghost rows have no neighbour list: their planes are their sources'
-                gh.copy_vector(self.plane_n)
-                gh.copy_scalar(self.plane_d)
-        if self.heat_corrected:
-            wall_temperatures(p.x, p.m, p.rho, p.T, p.heat_bc, self.nbr_start, self.nbr_idx,
-                              self.h, self.kernel, self.sigma, self.T_cond)
-            if gh is not None:
-                gh.copy_scalar(self.T_cond)
-            T_cond = self.T_cond
-        if geometry and self.heat_normalised:
-            laplacian_normalisation(p.x, p.m, p.rho, p.heat_bc, self.plane_n, self.plane_d,
-                                    self.nbr_start, self.nbr_idx, self.h, self.kernel,
-                                    self.sigma, self.norm_c)
-            if gh is not None:
-                gh.copy_scalar(self.norm_c)
-        if geometry:
-            self._geometry_valid = True
-        if self.fluid_on:
-            with serial_below(p.n, SERIAL_BELOW_ROWS):
-                tait_pressures(p.rho, self.mobile, self.rho0, self.B, self.gamma, self.p_bg, p.p)
-            p_b = p.p
-            if self.elastic:
-                # solids report their elastic pressure in p; the melt sees the Adami one
-                self._solid_stress()
-                np.copyto(self.p_wall, p.p)
-                p_b = self.p_wall
-            if self._wall_rows is None:
-                self._wall_rows = boundary_rows_near_liquid(self.mobile, self.nbr_start,
-                                                            self.nbr_idx)
-            extrapolate_boundary_rows(p.x, p.v, p.rho, p_b, self.mobile, self._wall_rows,
-                                      self.nbr_start, self.nbr_idx, self.h, self.kernel,
-                                      self.sigma, self.gravity, self.rho0, self.B, self.gamma,
-                                      self.p_bg, self.no_slip, p_b, self.rho_eff, self.v_visc)
-            if gh is not None:  # ghost walls carry their sources' Adami state
-                gh.copy_scalar(p_b)
-                gh.copy_scalar(self.rho_eff)
-                gh.copy_vector(self.v_visc)
-            fluid_rates(p.x, p.v, p.m, p.rho, self.rho_eff, p_b, self.v_visc, self.mobile,
-                        self.nbr_start, self.nbr_idx, self.h, self.kernel, self.sigma, self.c0,
-                        self.alpha, self.nu, self.delta, self.gravity, self.rho0, self.B,
-                        self.gamma, self.heat_on, T_cond,
-                        self.k, p.heat_bc if self.has_thermal else _EMPTY_I8,
-                        self.plane_n, self.plane_d, self.norm_c,
-                        a, drho, dh if self.heat_on else _EMPTY1)
-            if self.elastic:
-                np.copyto(p.p, p_b, where=self.fixed)  # walls report their Adami pressure
-        else:
-            a[:] = 0.0
-            drho[:] = 0.0
-            if self.heat_on:
-                heat_rates(p.x, p.m, p.rho, T_cond, self.k, p.heat_bc, self.plane_n,
-                           self.plane_d, self.norm_c, self.nbr_start, self.nbr_idx, self.h,
-                           self.kernel, self.sigma, dh)
-            if self.elastic:
-                self._solid_stress()
-        if self.elastic:
-            fl = self.fluid_on
-            mr = self.multirate
-            solid_rates(p.x, p.v, p.m, p.rho, self.S, self.sig, self.R_as, self.solid,
-                        self.mobile, self.rho_eff if fl else _EMPTY1,
-                        self.p_wall if fl else _EMPTY1, self.v_visc if fl else _EMPTY2,
-                        self.nbr_start, self.nbr_idx, self.h, self.kernel, self.sigma,
-                        self.mu, self.c_solid, self.alpha_solid, self.n_as, self.w_dp,
-                        self.c0, self.alpha, self.nu, self.gravity,
-                        PAIRS_COUPLING if mr else PAIRS_ALL, a,
-                        _EMPTY1 if mr else drho, _EMPTY3 if mr else dS)
-            if mr and fast:
-                self._solid_fast_rates(self.a_fast, self.drho_fast, self.dS, p.T)
-        if self.has_thermal and not self.heat_on:
+        a[:] = 0.0  # every term adds (the melt's and conduction's kernels overwrite)
+        drho[:] = 0.0
+        if self.has_thermal:
             dh[:] = 0.0
-        if self.heat_source_on:
-            dh += np.where(self.heat_free.view(bool), p.q_source, 0.0)
+        r = Rates(a, drho, dh if self.has_thermal else None, dS, fast)
         for term in self.terms:
-            term.add_rates(self, a, dh if self.has_thermal else None)
+            term.add_rates(self, r)
         if gh is not None:  # ghosts move and heat exactly as their mirrored sources
             gh.copy_vector(a)
             gh.copy_scalar(drho)
@@ -651,25 +542,9 @@ class Simulation:
         """Current dt limits, name -> s (see ``sph_server.integrator``)."""
         sv = self.scene.solver
         lim = {}
-        vmax, amax = max_speed_accel(self.particles.v, self.a, self.moving)
-        if self.fluid_on and np.any(self.mobile):
-            lim["acoustic"] = sv.cfl * self.h / (self.c0 + vmax)
-            if amax > 0:
-                lim["force"] = sv.force_factor * math.sqrt(self.h / amax)
-            if self.nu > 0:
-                lim["viscous"] = sv.viscous_factor * self.h ** 2 / self.nu
-        if self.elastic and self.n_solid > 0:
-            # with substeps the melt step may hold up to substeps_cap of the solid's steps
-            lim["elastic"] = self.substeps_cap * self._elastic_dt(vmax) if self.multirate \
-                else self._elastic_dt(vmax)
-            if amax > 0 and "force" not in lim:
-                lim["force"] = sv.force_factor * math.sqrt(self.h / amax)
-        if self.heat_on:
-            lim["diffusion"] = diffusion_dt(self.h, self.particles.rho, self.k, self.c,
-                                            self.particles.heat_bc, sv.diffusion_factor)
         for term in self.terms:
-            if hasattr(term, "dt_limit"):
-                lim[term.name] = float(term.dt_limit(self))
+            for name, dt in term.dt_limits(self).items():
+                lim.setdefault(name, dt)  # "force": the melt's and the solid's are the same
         if sv.dt_max < math.inf:
             lim["dt_max"] = sv.dt_max
         return lim
@@ -882,165 +757,33 @@ class Simulation:
                 return name, idx // (arr.shape[1] if arr.ndim == 2 else 1)
         return None
 
-    def advance_to(self, t_end: float) -> None:
-        """Step until ``t == t_end`` exactly (the last step is shortened)."""
+    def advance(self, t_limit: float = math.inf) -> float:
+        """One step of the whole physics: :meth:`step` (predict, every term's rates, correct),
+        then every term's ``book_step`` and ``after_step`` (phase change, deletion,
+        redeposit, bookkeeping); returns the dt taken (s)."""
+        dt = self.step(t_limit)
+        for term in self.terms:
+            term.book_step(self, dt)
+        for term in self.terms:
+            term.after_step(self)
+        return dt
+
+    def advance_to(self, t_end: float, stop=None) -> None:
+        """:meth:`advance` until ``t == t_end`` exactly (the last step is shortened) or
+        ``stop()`` says so after a step."""
         while self.t < t_end:
-            self.step(t_limit=t_end)
+            self.advance(t_limit=t_end)
+            if stop is not None and stop():
+                break
 
     # ------------------------------------------------------------------ state
     @_with_ghost_rows
     def state(self) -> dict:
-        """Everything needed to resume bit for bit (arrays and scalars)."""
-        st = {f"particle_{k}": v for k, v in self._real.state().items()}
-        if self.ghosts is not None:
-            st.update(self.ghosts.state())
-        st.update({
-            "rate_a": self.a.copy(), "rate_drho": self.drho.copy(), "rate_dh": self.dh.copy(),
-            "nbr_start": self.nbr_start.copy(), "nbr_idx": self.nbr_idx.copy(),
-            "scalars": np.array([self.t, self.dt, self._disp_bound]),
-            "heat_source_on": np.array(self.heat_source_on),
-        })
-        if self.elastic:
-            st.update({"solid_S": self.S.copy(), "rate_dS": self.dS.copy(),
-                       "solid_rho_free": self.rho_free.copy(),
-                       "solid_T_free": self.T_free.copy()})
-        if self.multirate:
-            st.update({"rate_a_solid": self.a_fast.copy(),
-                       "rate_drho_solid": self.drho_fast.copy()})
-        return st
+        """Everything needed to resume bit for bit (arrays and scalars;
+        ``sph_server.simulation_state``)."""
+        return simulation_state(self)
 
     @classmethod
     def from_state(cls, scene, state: dict, stats: dict | None = None) -> "Simulation":
         """Rebuild a simulation from :meth:`state` (same scene physics)."""
-        materials, params_table = _scene_materials(scene)
-        pstate = {k[len("particle_"):]: v for k, v in state.items() if k.startswith("particle_")}
-        dim = pstate["x"].shape[1]
-        if dim != scene.dim:
-            raise ValueError(f"checkpoint has dim {dim}, scene has dim {scene.dim}")
-        particles = P.Particles.from_state(dim, pstate)
-        sim = cls(scene, particles, materials, params_table)
-        if sim.ghosts is not None:
-            if "ghost_src" not in state:
-                raise ValueError("checkpoint has no symmetry ghosts: it was written without "
-                                 "domain.symmetry, the scene asks for it")
-            sim.ghosts.restore(particles, state)
-            sim.particles = sim.ghosts.view(particles)
-        sim._allocate()
-        if sim.elastic:
-            if "solid_S" not in state:
-                raise ValueError("checkpoint has no solid stress: it was written with "
-                                 "physics.solid = 'rigid', the scene asks for 'elastic'")
-            sim.S[:] = state["solid_S"]
-            sim.dS[:] = state["rate_dS"]
-            sim.rho_free[:] = state["solid_rho_free"]
-            sim.T_free[:] = state["solid_T_free"]
-        sim._update_masks()
-        sim.a[:] = state["rate_a"]
-        sim.drho[:] = state["rate_drho"]
-        if sim.has_thermal:
-            sim.dh[:] = state["rate_dh"]
-            sim._thermal(sim.particles.h)
-        sim.nbr_start = np.array(state["nbr_start"], dtype=np.int64)
-        sim._nbr_buffer = np.empty(int(state["nbr_idx"].shape[0] * 1.2) + 16, dtype=np.int32)
-        sim.nbr_idx = sim._nbr_buffer[: state["nbr_idx"].shape[0]]
-        sim.nbr_idx[:] = state["nbr_idx"]
-        sim._wall_rows = None
-        sim.t, sim.dt, sim._disp_bound = (float(v) for v in state["scalars"])
-        sim.heat_source_on = bool(state["heat_source_on"])
-        sim._rates_valid = True
-        if sim.multirate and "rate_a_solid" in state:
-            sim.a_fast[:] = state["rate_a_solid"]
-            sim.drho_fast[:] = state["rate_drho_solid"]
-        elif sim.elastic and sim.multirate != ("rate_a_solid" in state):
-            # written with another solver.solid_substeps: its rates split the solid's force
-            # otherwise; evaluate them afresh (the resume is then not bit for bit)
-            sim._rates_valid = False
-        if stats is not None:
-            sim.stats = SimulationStats.from_dict(stats)
-        sim.particles = particles
-        return sim
-
-
-# ---------------------------------------------------------------------- scene helpers
-def _scene_materials(scene):
-    """Materials and their thermo params table (None when the scene has no material)."""
-    if scene.material is None:
-        return (), None
-    from sph_server.enthalpy import thermo_params_table
-    from sph_server.materials import load_material
-
-    mat = load_material(scene.material_path())
-    return (mat,), thermo_params_table([mat])
-
-
-def _lattice(lower, upper, dx):
-    axes = []
-    for lo, hi in zip(lower, upper):
-        n = int(math.floor((hi - lo) / dx + 1e-6))
-        axes.append(lo + (np.arange(n) + 0.5) * dx)
-    grids = np.meshgrid(*axes, indexing="ij")
-    return np.stack([g.reshape(-1) for g in grids], axis=1)
-
-
-def _particles_from_scene(scene, materials, params_table):
-    dim, dx = scene.dim, scene.solver.dx
-    mat = materials[0] if materials else None
-    fl = scene.fluid
-    rho0 = fl.rho0 if fl.rho0 is not None else (mat.rho_l if mat else 1.0)
-    gamma = fl.gamma
-    B = rho0 * fl.c0 ** 2 / gamma if fl.c0 else 0.0
-    parts = P.Particles(dim, 0)
-    vol = dx ** dim
-    if params_table is not None:
-        from sph_server.enthalpy import enthalpy_from_temperature
-    heat_code = {"free": P.HEAT_FREE, "fixed": P.HEAT_FIXED, "adiabatic": P.HEAT_ADIABATIC}
-    chunks = []
-    for ib, box in enumerate(scene.boxes):
-        x = _lattice(box.lower, box.upper, dx)
-        if box.cut_lower is not None:
-            inside = np.all((x >= np.array(box.cut_lower)) & (x < np.array(box.cut_upper)), axis=1)
-            x = x[~inside]
-        if x.shape[0] == 0:
-            raise ValueError(f"{scene.path}: box[{ib}] holds no particle at dx = {dx}")
-        if box.kind == "fluid":
-            rho_b = box.density if box.density is not None else rho0
-            if box.hydrostatic:
-                if B <= 0:
-                    raise ValueError(f"{scene.path}: box[{ib}].hydrostatic needs fluid.c0")
-                depth = box.upper[-1] - x[:, -1]
-                g = fl.g if scene.physics.gravity else 0.0
-                rho = np.array([tait_density(rho0 * g * d + fl.background_pressure, rho0, B,
-                                             gamma, fl.background_pressure) for d in depth])
-            else:
-                rho = np.full(x.shape[0], rho_b)
-            kind, phase = P.KIND_FLUID, P.PHASE_LIQUID
-        elif box.kind == "solid":
-            if box.density is None and mat is None:
-                raise ValueError(f"{scene.path}: box[{ib}].density is required for a solid "
-                                 "box when no material is given")
-            rho = np.full(x.shape[0], box.density if box.density is not None else mat.rho_s)
-            kind, phase = P.KIND_FLUID, P.PHASE_SOLID
-        else:
-            rho_w = box.density if box.density is not None else (
-                rho0 if scene.physics.fluid or mat is None else mat.rho_s)
-            rho = np.full(x.shape[0], rho_w)
-            kind, phase = P.KIND_WALL, P.PHASE_SOLID
-        fields = dict(m=rho * vol, rho=rho, kind=kind, phase=phase, T=box.temperature,
-                      heat_bc=heat_code[box.heat], volume0=vol, material=0)
-        if params_table is not None:
-            fields["h"] = enthalpy_from_temperature(box.temperature, params_table[0])
-        if box.velocity is not None:
-            fields["v"] = np.array(box.velocity)
-        chunks.append((x, fields))
-    total = sum(c[0].shape[0] for c in chunks)
-    parts = P.Particles(dim, total)
-    for x, fields in chunks:
-        parts.add(x, **fields)
-    return parts
-
-
-def run_scene(scene_path, out_dir, resume: bool = False) -> dict:
-    """Run a scene without laser (see :func:`sph_server.output.run_scene`)."""
-    from sph_server.output import run_scene as _run_scene
-
-    return _run_scene(scene_path, out_dir, resume=resume)
+        return restore_simulation(cls, scene, state, stats)

@@ -153,7 +153,9 @@ def melt_pool_plate(substeps="auto"):
                                      "heat_conduction": True, "laminar_viscosity": True,
                                      "evaporation": "enthalpy"},
                fluid={"c0": 50.0, "rho0": IRON.rho_s, "nu": 1e-4},
-               solver={"solid_substeps": substeps})
+               # the scene's heating limit (a phase-change scene has one) loosened so that the
+               # melt's acoustic limit sets dt, as the ~100 substeps per step below assume
+               solver={"solid_substeps": substeps, "heating_fraction": 1.0})
     sim = Simulation.from_scene(sc)
     p = sim.particles
     spot = (np.abs(p.x[:, 0] - 0.5 * nx * DX) < 2 * DX) & (p.x[:, 1] > (ny - 2) * DX)
@@ -234,7 +236,7 @@ def test_summary_reports_the_substeps(tmp_path):
     """``scenes/thermal_expansion_block.toml`` cut to 1e-6 s with ``solid_substeps = 16``
     through ``run_scene``: ``summary.json``'s ``stability.solid_substeps`` holds max 16 and
     the mean (the last step, shortened to the end time, may hold fewer)."""
-    from sph_server.output import run_scene
+    from sph_server.run import run_scene
 
     text = (ROOT / "scenes" / "thermal_expansion_block.toml").read_text()
     text = re.sub(r"(?m)^end_time\s*=.*$", "end_time = 1.0e-6", text)
