@@ -18,6 +18,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from sph_server.kernels import distance2
+
 
 #: cells searched on each side of a particle's cell; the cell edge is radius / _REACH
 _REACH = 2
@@ -234,37 +236,20 @@ def cell_order(x, radius):
 
 
 @njit(cache=True)
-def _brute_counts(x, r2max, counts):
-    n, dim = x.shape
-    for i in range(n):
-        c = 0
-        for j in range(n):
-            if j == i:
-                continue
-            r2 = 0.0
-            for d in range(dim):
-                dd = x[i, d] - x[j, d]
-                r2 += dd * dd
-            if r2 < r2max:
-                c += 1
-        counts[i] = c
-
-
-@njit(cache=True)
-def _brute_fill(x, r2max, nbr_start, nbr_idx):
-    n, dim = x.shape
+def _brute_rows(x, r2max, nbr_start, nbr_idx, write):
+    """Count (write=False: nbr_start[i + 1] = count of row i) or write (write=True, rows
+    from nbr_start) every pair closer than sqrt(r2max), by brute force."""
+    n = x.shape[0]
     for i in range(n):
         p = nbr_start[i]
+        c = 0
         for j in range(n):
-            if j == i:
-                continue
-            r2 = 0.0
-            for d in range(dim):
-                dd = x[i, d] - x[j, d]
-                r2 += dd * dd
-            if r2 < r2max:
-                nbr_idx[p] = j
-                p += 1
+            if j != i and distance2(x, i, x, j) < r2max:
+                if write:
+                    nbr_idx[p + c] = j
+                c += 1
+        if not write:
+            nbr_start[i + 1] = c
 
 
 def brute_force_neighbours(x, radius):
@@ -274,11 +259,11 @@ def brute_force_neighbours(x, radius):
     """
     x = np.ascontiguousarray(x, dtype=np.float64)
     n = x.shape[0]
-    counts = np.empty(n, dtype=np.int64)
     r2max = float(radius) ** 2
-    _brute_counts(x, r2max, counts)
     nbr_start = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(counts, out=nbr_start[1:])
+    nbr_idx = np.empty(0, dtype=np.int32)
+    _brute_rows(x, r2max, nbr_start, nbr_idx, False)
+    np.cumsum(nbr_start, out=nbr_start)
     nbr_idx = np.empty(int(nbr_start[-1]), dtype=np.int32)
-    _brute_fill(x, r2max, nbr_start, nbr_idx)
+    _brute_rows(x, r2max, nbr_start, nbr_idx, True)
     return nbr_start, nbr_idx

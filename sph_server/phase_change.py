@@ -37,6 +37,7 @@ from numba import njit
 import math
 
 from sph_server.enthalpy import H_EV0, H_EV1, H_LIQ, H_SOL, H_V, temperature_from_enthalpy
+from sph_server.kernels import distance2
 
 __all__ = ["WALL", "MIN_VOLUME_FRACTION", "apply_phase_change", "evaporate_mass"]
 
@@ -137,10 +138,7 @@ def evaporate_mass(h, m, rho, volume0, v, q_source, dh, kind, heat_bc, moving, m
                     or m[j] < MIN_VOLUME_FRACTION * rho[j] * volume0[j]
                     or h[j] > params[material[j], H_EV1]):
                 continue
-            r2 = 0.0
-            for d in range(dim):
-                dd = x[i, d] - x[xj, d]
-                r2 += dd * dd
+            r2 = distance2(x, i, x, xj)
             if r2 < best_r2:
                 best_r2 = r2
                 best = j

@@ -76,7 +76,7 @@ import numpy as np
 from numba import njit
 
 from sph_server.enthalpy import H_EV0, H_V
-from sph_server.kernels import kernel_w
+from sph_server.kernels import distance2, kernel_w
 from sph_server.recoil import recoil_params, surface_state_kernel
 from sph_server.surface_detection import detect_surface_kernel
 
@@ -114,16 +114,12 @@ def _mark_reach_csr(cand, mobile, nbr_start, nbr_idx, out):
 @njit(cache=True)
 def _mark_reach_radius(cand_idx, sel, x, radius, out):
     """out[j] = True for j in sel within radius of some cand_idx particle (brute force)."""
-    dim = x.shape[1]
     r2max = radius * radius
     for q in range(sel.shape[0]):
         j = sel[q]
         for k in range(cand_idx.shape[0]):
             i = cand_idx[k]
-            r2 = 0.0
-            for d in range(dim):
-                dd = x[i, d] - x[j, d]
-                r2 += dd * dd
+            r2 = distance2(x, i, x, j)
             if r2 < r2max:
                 out[j] = True
                 break
@@ -195,10 +191,7 @@ def _spread_kernel(idx, F, recv, normal, x, m, rho, nbr_start, nbr_idx, h, sigma
         for q in range(nbr_start[i], nbr_start[i + 1]):
             j = nbr_idx[q]
             if recv[j] and _facing(normal, i, j):
-                r2 = 0.0
-                for d in range(dim):
-                    dd = x[i, d] - x[j, d]
-                    r2 += dd * dd
+                r2 = distance2(x, i, x, j)
                 S += kernel_w(math.sqrt(r2), h, sigma, kernel) * m[j] / rho[j]
         c = F[k] / S
         f = c * kernel_w(0.0, h, sigma, kernel) * m[i] / rho[i]
@@ -208,10 +201,7 @@ def _spread_kernel(idx, F, recv, normal, x, m, rho, nbr_start, nbr_idx, h, sigma
         for q in range(nbr_start[i], nbr_start[i + 1]):
             j = nbr_idx[q]
             if recv[j] and _facing(normal, i, j):
-                r2 = 0.0
-                for d in range(dim):
-                    dd = x[i, d] - x[j, d]
-                    r2 += dd * dd
+                r2 = distance2(x, i, x, j)
                 f = c * kernel_w(math.sqrt(r2), h, sigma, kernel) * m[j] / rho[j]
                 if f > 0.0:
                     for d in range(dim):
@@ -231,19 +221,13 @@ def _spread_tophat(idx, F, recv_idx, normal, x, m, rho, radius, area_lattice, a,
         S = 0.0
         for q in range(recv_idx.shape[0]):
             j = recv_idx[q]
-            r2 = 0.0
-            for d in range(dim):
-                dd = x[i, d] - x[j, d]
-                r2 += dd * dd
+            r2 = distance2(x, i, x, j)
             if r2 < r2max and _facing(normal, i, j):
                 S += m[j] / rho[j]
         c = F[k] / S
         for q in range(recv_idx.shape[0]):
             j = recv_idx[q]
-            r2 = 0.0
-            for d in range(dim):
-                dd = x[i, d] - x[j, d]
-                r2 += dd * dd
+            r2 = distance2(x, i, x, j)
             if r2 < r2max and _facing(normal, i, j):
                 f = c * m[j] / rho[j]
                 for d in range(dim):

@@ -67,6 +67,8 @@ import math
 import numpy as np
 from numba import njit
 
+from sph_server.kernels import distance2
+
 __all__ = [
     "DEFAULT_THETA_RAD",
     "ZERO_COVER_REL",
@@ -124,10 +126,7 @@ def detect_surface_kernel(x, nbr_start, nbr_idx, radius, theta_rad, candidate_ma
         count = 0
         for k in range(nbr_start[i], nbr_start[i + 1]):
             j = nbr_idx[k]
-            r2 = 0.0
-            for d in range(dim):
-                dd = x[i, d] - x[j, d]
-                r2 += dd * dd
+            r2 = distance2(x, i, x, j)
             if r2 >= r2max or r2 == 0.0:
                 continue
             inv_r = 1.0 / math.sqrt(r2)

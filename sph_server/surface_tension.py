@@ -77,7 +77,7 @@ import numpy as np
 from numba import njit, prange
 
 from sph_server.integrator import SERIAL_BELOW_PAIR_ROWS, serial_below
-from sph_server.kernels import kernel_dw_over_r, kernel_w
+from sph_server.kernels import distance2, kernel_dw_over_r, kernel_w, offset2, support_radius2
 
 #: default normal filter: |n_i| > N_THRESHOLD / h (Morris00 uses 0.01/h for two phases;
 #: one-phase free surfaces in disordered particle sets need a larger one, see the tests)
@@ -92,7 +92,7 @@ def surface_tension_coefficient(T, sigma_m, dsigma_dT, T_m, sigma_min):
 
 
 @njit(cache=True, parallel=True)
-def colour_gradient(x, m, rho, active, nbr_start, nbr_idx, h, kernel, sigma, out_n):
+def colour_gradient(x, m, rho, active, nbr_start, nbr_idx, h, kernel, w_norm, out_n):
     """Colour gradient n_i = sum_j V_j grad_i W_ij for active i (eq. 3), zero elsewhere.
 
     Parameters
@@ -100,11 +100,11 @@ def colour_gradient(x, m, rho, active, nbr_start, nbr_idx, h, kernel, sigma, out
     x : (n, dim) float64, m;  m : (n,) float64, kg;  rho : (n,) float64, kg/m^3.
     active : (n,) int8 — 1 where the normal is wanted (the mobile liquid).
     nbr_start : (n+1,) int64;  nbr_idx : (nnz,) int32 — CSR neighbour list.
-    h : float, m;  kernel : int;  sigma : float — kernel normalisation.
+    h : float, m;  kernel : int;  w_norm : float, 1/m^dim — kernel normalisation σ_W.
     out_n : (n, dim) float64, 1/m — points into the condensed phase.
     """
     n, dim = x.shape
-    r2max = 4.0 * h * h
+    r2max = support_radius2(h)
     for i in prange(n):
         for d in range(dim):
             out_n[i, d] = 0.0
@@ -112,13 +112,10 @@ def colour_gradient(x, m, rho, active, nbr_start, nbr_idx, h, kernel, sigma, out
             continue
         for kk in range(nbr_start[i], nbr_start[i + 1]):
             j = nbr_idx[kk]
-            r2 = 0.0
-            for d in range(dim):
-                dx = x[i, d] - x[j, d]
-                r2 += dx * dx
+            r2 = distance2(x, i, x, j)
             if r2 >= r2max:
                 continue
-            F = kernel_dw_over_r(math.sqrt(r2), h, sigma, kernel)
+            F = kernel_dw_over_r(math.sqrt(r2), h, w_norm, kernel)
             Vj = m[j] / rho[j]
             for d in range(dim):
                 out_n[i, d] += Vj * F * (x[i, d] - x[j, d])
@@ -184,7 +181,7 @@ def _solve_small(M, b, out):
 
 
 @njit(cache=True, parallel=True)
-def surface_curvature(x, m, rho, active, nvec, nbr_start, nbr_idx, h, kernel, sigma,
+def surface_curvature(x, m, rho, active, nvec, nbr_start, nbr_idx, h, kernel, w_norm,
                       n_threshold, out_kappa, out_reliable):
     """Curvature kappa_i (eq. 4) of every active particle with a reliable normal.
 
@@ -194,13 +191,13 @@ def surface_curvature(x, m, rho, active, nvec, nbr_start, nbr_idx, h, kernel, si
     active : (n,) int8 — the mobile liquid.
     nvec : (n, dim) float64, 1/m — colour gradient from :func:`colour_gradient`.
     nbr_start : (n+1,) int64;  nbr_idx : (nnz,) int32.
-    h : float, m;  kernel : int;  sigma : float — kernel normalisation.
+    h : float, m;  kernel : int;  w_norm : float, 1/m^dim — kernel normalisation σ_W.
     n_threshold : float — reliable where |n| > n_threshold / h [Morris00, sect. 3.1].
     out_kappa : (n,) float64, 1/m — curvature, capped at +-1/h; zero where not reliable.
     out_reliable : (n,) int8 — 1 where the normal is reliable.
     """
     n, dim = x.shape
-    r2max = 4.0 * h * h
+    r2max = support_radius2(h)
     thr = n_threshold / h
     kappa_max = 1.0 / h
     for i in prange(n):
@@ -225,10 +222,7 @@ def surface_curvature(x, m, rho, active, nvec, nbr_start, nbr_idx, h, kernel, si
             j = nbr_idx[kk]
             if not active[j]:
                 continue
-            r2 = 0.0
-            for d in range(dim):
-                xji[d] = x[j, d] - x[i, d]
-                r2 += xji[d] * xji[d]
+            r2 = offset2(x, j, i, xji)
             if r2 >= r2max:
                 continue
             nj = 0.0
@@ -237,7 +231,7 @@ def surface_curvature(x, m, rho, active, nvec, nbr_start, nbr_idx, h, kernel, si
             nj = math.sqrt(nj)
             if nj <= thr:
                 continue
-            w = -kernel_dw_over_r(math.sqrt(r2), h, sigma, kernel) * m[j] / rho[j]
+            w = -kernel_dw_over_r(math.sqrt(r2), h, w_norm, kernel) * m[j] / rho[j]
             for a in range(dim):
                 da = nvec[j, a] / nj - nh[a]
                 for b in range(dim):
@@ -281,7 +275,7 @@ def surface_curvature(x, m, rho, active, nvec, nbr_start, nbr_idx, h, kernel, si
 
 @njit(cache=True, parallel=True)
 def csf_accelerations(x, m, rho, T, active, nvec, kappa, reliable, nbr_start, nbr_idx,
-                      h, kernel, sigma, sigma_m, dsigma_dT, T_m, sigma_min, marangoni,
+                      h, kernel, w_norm, sigma_m, dsigma_dT, T_m, sigma_min, marangoni,
                       out_a, out_kappa_band):
     """Curvature (+ Marangoni) acceleration of the surface band, eqs. (1), (2), (5), (6).
 
@@ -299,7 +293,7 @@ def csf_accelerations(x, m, rho, T, active, nvec, kappa, reliable, nbr_start, nb
     nvec : (n, dim) float64, 1/m — colour gradient (:func:`colour_gradient`).
     kappa : (n,) float64, 1/m;  reliable : (n,) int8 — from :func:`surface_curvature`.
     nbr_start : (n+1,) int64;  nbr_idx : (nnz,) int32.
-    h : float, m;  kernel : int;  sigma : float — kernel normalisation.
+    h : float, m;  kernel : int;  w_norm : float, 1/m^dim — kernel normalisation σ_W.
     sigma_m : N/m;  dsigma_dT : N/(m K);  T_m : K;  sigma_min : N/m — eq. (1).
     marangoni : bool — add the tangential term of eq. (2).
     out_a : (n, dim) float64, m/s^2 — surface-tension acceleration (overwritten; zero
@@ -307,8 +301,8 @@ def csf_accelerations(x, m, rho, T, active, nvec, kappa, reliable, nbr_start, nb
     out_kappa_band : (n,) float64, 1/m — the curvature used (eq. 6), zero outside.
     """
     n, dim = x.shape
-    r2max = 4.0 * h * h
-    w0 = kernel_w(0.0, h, sigma, kernel)
+    r2max = support_radius2(h)
+    w0 = kernel_w(0.0, h, w_norm, kernel)
     for i in prange(n):
         for d in range(dim):
             out_a[i, d] = 0.0
@@ -332,20 +326,17 @@ def csf_accelerations(x, m, rho, T, active, nvec, kappa, reliable, nbr_start, nb
         xji = np.empty(dim)
         for kk in range(nbr_start[i], nbr_start[i + 1]):
             j = nbr_idx[kk]
-            r2 = 0.0
-            for d in range(dim):
-                xji[d] = x[j, d] - x[i, d]
-                r2 += xji[d] * xji[d]
+            r2 = offset2(x, j, i, xji)
             if r2 >= r2max:
                 continue
             r = math.sqrt(r2)
             Vj = m[j] / rho[j]
             if reliable[j]:
-                wj = Vj * kernel_w(r, h, sigma, kernel)
+                wj = Vj * kernel_w(r, h, w_norm, kernel)
                 num += wj * kappa[j]
                 den += wj
             if marangoni:
-                w = -kernel_dw_over_r(r, h, sigma, kernel) * Vj
+                w = -kernel_dw_over_r(r, h, w_norm, kernel) * Vj
                 dT = T[j] - T[i]
                 for a in range(dim):
                     gT[a] += w * dT * xji[a]
