@@ -426,7 +426,7 @@ def _markdown_heating(s):
          "`scenes/quick_spot_weld.toml` (iron, 3 kW, 0.3 mm spot, dx = 50 µm, fluid, recoil, "
          f"surface tension, 9 200 particles) run to {ref['t_end_s'] * 1e3:g} ms at each "
          "heating fraction f (dt ≤ f · min(H_f, 100 K · c_s) / |dh/dt|max, "
-         "`sph_server/melt_physics.py`), ray tracer in-process, against "
+         "`sph_server/phase_change.py`), ray tracer in-process, against "
          f"f = {ref['heating_fraction']:g}; the last row is the default f with ray seed 1 "
          "instead of 0, i.e. the Monte-Carlo noise floor of every Δ. Depth: axial keyhole "
          "depth of the reconstructed surface at the exchange times. "

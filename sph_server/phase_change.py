@@ -1,51 +1,52 @@
-"""Phase transitions after each step: melting, solidification, evaporation (paper §2.1).
+"""Phase change: melting, solidification and evaporation after each step (paper §2.1, Fig. 1).
 
-The enthalpy ``h`` is the state (``sph_server.enthalpy``); this kernel only *reads* it, so a
-phase change can neither create nor destroy energy, however many ranges of Fig. 1 a particle
-crossed in one step:
+The enthalpy ``h`` [J/kg] is the thermal state (``sph_server.enthalpy``: the thermo table and
+T(h) of Fig. 1). This term only *reads* it, so a phase change can neither create nor destroy
+energy, however many ranges of Fig. 1 a particle crossed in one step:
 
 * temperature ``T = T(h)`` for every particle (walls included: they conduct);
 * a solid particle (phase 0) whose ``h`` is past the end of melting (``h > h_liq``) becomes
   fluid (phase 1); a fluid particle whose ``h`` fell below the start of solidification
   (``h < h_sol``) becomes solid. Inside the melting range a particle keeps its phase
   (hysteresis). Each change adds one to ``n_transitions`` (paper Fig. 7);
-* a particle past the end of evaporation (``h > h_ev1 = h_ev0 + H_v``) is marked in
-  ``evaporated``; its mass ``m`` and energy ``m h`` are returned as booked evaporated
-  (mass, J). A solid particle that jumps past ``h_ev1`` in one step is counted as melted
-  first (one transition) and then marked. Wall particles (``kind == 2``) never change phase
-  and are never marked.
+* a particle past the end of evaporation (``h > h_ev1 = h_ev0 + H_v``) is deleted (paper
+  §2.1); its mass ``m`` and energy ``m h`` are booked as evaporated. A solid particle that
+  jumps past ``h_ev1`` in one step is counted as melted first (one transition). Wall
+  particles (``kind == KIND_WALL``) never change phase and are never deleted.
 
 With ``[physics] evaporation = "mass_flux"`` (the default) :func:`evaporate_mass` runs first:
-the vapour leaves the particle as it forms instead of staying in its enthalpy (see there).
+the vapour leaves the particle as it forms (Chen & Wang 2001's mass flux Q_s/(A H_v), the
+flux of paper eq. 2) instead of staying in its enthalpy.
 
-The array compaction is the particle container's: after this kernel, delete the particles
-where ``evaporated`` is true and add the returned mass and energy to the run's evaporated
-totals. Then ``Σ m h (kept) + E_evaporated`` equals ``Σ m h`` before the call exactly.
+Pieces (one term, ``[physics] phase_change``):
 
-Use from a step::
-
-    params = thermo_params_table(materials)           # (n_mat, N_THERMO), once
-    n_ev, m_ev, E_ev = apply_phase_change(p.h, p.m, p.kind, p.material, params,
-                                          p.T, p.phase, p.n_transitions, evaporated)
-    if n_ev: perm = particles.delete(evaporated); totals += (m_ev, E_ev)
+* :func:`evaporate_mass`, :func:`apply_phase_change` — the numba kernels;
+* :class:`PhaseChangeStep` — the after-step hook that runs them, deletes the particles and
+  keeps the evaporated totals; then ``Σ m h (kept) + E_evaporated`` equals ``Σ m h`` before
+  the call exactly;
+* :class:`HeatingLimit` — the time-step limit that resolves melting and evaporation in time
+  (``[solver] heating_fraction``).
 """
 
 from __future__ import annotations
 
-from numba import njit
-
 import math
 
-from sph_server.enthalpy import H_EV0, H_EV1, H_LIQ, H_SOL, H_V, temperature_from_enthalpy
+import numpy as np
+from numba import njit
+
+from sph_server.enthalpy import (C_S, H_EV0, H_EV1, H_F, H_LIQ, H_SOL, H_V,
+                                 temperature_from_enthalpy)
 from sph_server.kernels import distance2
+from sph_server.particles import HEAT_FREE, KIND_WALL
 
-__all__ = ["WALL", "MIN_VOLUME_FRACTION", "apply_phase_change", "evaporate_mass"]
+__all__ = ["MIN_VOLUME_FRACTION", "apply_phase_change", "evaporate_mass", "PhaseChangeStep",
+           "HeatingLimit"]
 
-WALL = 2  # particle kind that never melts (docs/internals.md)
-HEAT_FREE = 0  # sph_server.particles.HEAT_FREE: only these take up (and lose) enthalpy
 _I2_MAX = 32767
 #: a particle with less than this fraction of its initial volume left has evaporated
 MIN_VOLUME_FRACTION = 0.05
+_NO_GHOSTS = np.zeros(0, dtype=np.int64)
 
 
 @njit(cache=True)
@@ -103,7 +104,7 @@ def evaporate_mass(h, m, rho, volume0, v, q_source, dh, kind, heat_bc, moving, m
     e_vap = 0.0
     for i in range(n):
         merged[i] = False
-        if kind[i] == WALL or heat_bc[i] != HEAT_FREE:
+        if kind[i] == KIND_WALL or heat_bc[i] != HEAT_FREE:
             continue
         p = params[material[i]]
         hi = h[i]
@@ -123,7 +124,7 @@ def evaporate_mass(h, m, rho, volume0, v, q_source, dh, kind, heat_bc, moving, m
         h[i] = p[H_EV0]
     n_merged = 0
     for i in range(n):
-        if kind[i] == WALL or heat_bc[i] != HEAT_FREE or m[i] >= MIN_VOLUME_FRACTION * rho[i] * volume0[i]:
+        if kind[i] == KIND_WALL or heat_bc[i] != HEAT_FREE or m[i] >= MIN_VOLUME_FRACTION * rho[i] * volume0[i]:
             continue
         best = -1
         best_r2 = math.inf
@@ -134,7 +135,7 @@ def evaporate_mass(h, m, rho, volume0, v, q_source, dh, kind, heat_bc, moving, m
                 j = ghost_src[j - n]
             if j == i:
                 continue
-            if (kind[j] == WALL or heat_bc[j] != HEAT_FREE or merged[j]
+            if (kind[j] == KIND_WALL or heat_bc[j] != HEAT_FREE or merged[j]
                     or m[j] < MIN_VOLUME_FRACTION * rho[j] * volume0[j]
                     or h[j] > params[material[j], H_EV1]):
                 continue
@@ -189,7 +190,7 @@ def apply_phase_change(h, m, kind, material, params, T, phase, n_transitions, ev
         hi = h[i]
         T[i] = temperature_from_enthalpy(hi, p)
         evaporated[i] = False
-        if kind[i] == WALL:
+        if kind[i] == KIND_WALL:
             continue
         if phase[i] == 0:
             if hi > p[H_LIQ]:
@@ -206,3 +207,144 @@ def apply_phase_change(h, m, kind, material, params, T, phase, n_transitions, ev
             m_ev += m[i]
             e_ev += m[i] * hi
     return n_ev, m_ev, e_ev
+
+
+# --------------------------------------------------------------------------- after-step hook
+
+
+class PhaseChangeStep:
+    """Phase transitions + evaporation after each step; keeps the evaporated totals.
+
+    ``evaporation`` (``[physics] evaporation``, default the scene's): "mass_flux" removes
+    the vapour mass of every particle in the evaporation range after each step
+    (:func:`evaporate_mass`: Δm = m (h − h_ev0)/H_v leaves with
+    h_ev1 = h_ev0 + H_v, booked as evaporated mass and energy) and deletes the particles
+    whose volume is below ``MIN_VOLUME_FRACTION`` of their initial one (their liquid rest
+    goes to a neighbour); "enthalpy" only deletes particles past h_ev1 (paper §2.1 as
+    written). Either way Σ m h (kept) + E_evaporated is unchanged by the call.
+    ``evaporated_count`` counts deleted particles; ``evaporated_mass`` / ``_energy`` all
+    vapour, from partly and wholly evaporated particles.
+    """
+
+    def __init__(self, sim, evaporation=None):
+        if not sim.has_thermal:
+            raise ValueError("phase change needs a thermal state: give the scene a material")
+        if evaporation is None:
+            evaporation = sim.scene.physics.evaporation
+        if evaporation not in ("mass_flux", "enthalpy"):
+            raise ValueError(f"evaporation must be 'mass_flux' or 'enthalpy', got {evaporation!r}")
+        self.mass_flux = evaporation == "mass_flux"
+        self.params = np.ascontiguousarray(sim.params_table)
+        self.evaporated_mass = 0.0
+        self.evaporated_energy = 0.0
+        self.evaporated_count = 0
+        self._mask = np.zeros(0, dtype=np.bool_)
+        self._merged = np.zeros(0, dtype=np.bool_)
+
+    def __call__(self, sim) -> int:
+        """Apply to ``sim`` now; returns the number of particles deleted."""
+        p = sim.particles
+        n = p.n
+        if self._mask.shape[0] != n:
+            self._mask = np.zeros(n, dtype=np.bool_)
+            self._merged = np.zeros(n, dtype=np.bool_)
+        n_merged = 0
+        if self.mass_flux:
+            pa = sim.with_ghosts()  # the rows the neighbour list indexes (symmetry ghosts last)
+            if sim.nbr_start is None or sim.nbr_start.shape[0] != pa.n + 1:
+                sim.refresh_neighbours()
+                pa = sim.with_ghosts()
+            src = sim.ghosts.src if pa.n > n else _NO_GHOSTS
+            m_vap, e_vap, n_merged = evaporate_mass(
+                p.h, p.m, p.rho, p.volume0, p.v, p.q_source,
+                sim.dh[:n] if sim.dh.shape[0] == pa.n else sim.dh, p.kind, p.heat_bc,
+                sim.moving[:n], p.material, self.params, pa.x, sim.nbr_start, sim.nbr_idx,
+                self._merged, src)
+            self.evaporated_mass += float(m_vap)
+            self.evaporated_energy += float(e_vap)
+        old_phase = p.phase.copy()
+        n_ev, m_ev, e_ev = apply_phase_change(p.h, p.m, p.kind, p.material, self.params,
+                                              p.T, p.phase, p.n_transitions, self._mask)
+        if n_merged:
+            self._mask |= self._merged
+            n_ev = int(np.count_nonzero(self._mask))
+        if n_ev:
+            self.evaporated_count += int(n_ev)
+            self.evaporated_mass += float(m_ev)
+            self.evaporated_energy += float(e_ev)
+            sim.delete_particles(self._mask)
+            self._mask = np.zeros(p.n, dtype=np.bool_)
+            self._merged = np.zeros(p.n, dtype=np.bool_)
+            sim.refresh_masks()
+        elif np.any(old_phase != p.phase):
+            sim.refresh_masks()
+        return int(n_ev)
+
+
+# --------------------------------------------------------------------------- time-step limit
+
+
+@njit(cache=True)
+def _max_rate_ratio(dh, material, scale):
+    worst = 0.0
+    for i in range(dh.shape[0]):
+        r = abs(dh[i]) / scale[material[i]]
+        if r > worst:
+            worst = r
+    return worst
+
+
+@njit(cache=True)
+def _max_rate_ratio_mass_flux(dh, h, m, rho, volume0, material, scale, h_ev0, H_v):
+    """As :func:`_max_rate_ratio`, but a particle heated on the evaporation plateau
+    (h ≥ h_ev0, dh > 0) counts by the vapour mass it loses per step, in units of its
+    initial mass: dh Δt (m/ρ)/(V0 H_v)."""
+    worst = 0.0
+    for i in range(dh.shape[0]):
+        k = material[i]
+        if dh[i] > 0.0 and h[i] >= h_ev0[k]:
+            r = dh[i] * m[i] / (rho[i] * volume0[i] * H_v[k])
+        else:
+            r = abs(dh[i]) / scale[k]
+        if r > worst:
+            worst = r
+    return worst
+
+
+class HeatingLimit:
+    """dt ≤ fraction · min(H_f, 100 K · c_s) / |dh/dt|_max (a registered term, no forces).
+
+    With ``evaporation = "mass_flux"`` a particle heated on the evaporation plateau does not
+    change its enthalpy (its vapour leaves, :func:`evaporate_mass`); for
+    it the limit is on the vapour mass per step instead: at most ``fraction`` of its initial
+    mass, dt ≤ fraction · H_v V0 / (V |dh/dt|). (Its W/kg grows as it shrinks while its
+    power stays; the enthalpy form of the limit would make the step collapse with its mass.)
+    """
+
+    name = "heating"
+
+    def __init__(self, params_table, fraction: float = 0.1, evaporation: str = "enthalpy"):
+        params = np.asarray(params_table)
+        self.scale = np.minimum(params[:, H_F], 100.0 * params[:, C_S]).astype(np.float64)
+        self.scale = np.where(self.scale > 0, self.scale, 1.0)
+        self.h_ev0 = np.ascontiguousarray(params[:, H_EV0], dtype=np.float64)
+        self.H_v = np.ascontiguousarray(params[:, H_V], dtype=np.float64)
+        self.fraction = float(fraction)
+        if evaporation not in ("mass_flux", "enthalpy"):
+            raise ValueError(f"evaporation must be 'mass_flux' or 'enthalpy', got {evaporation!r}")
+        self.mass_flux = evaporation == "mass_flux"
+
+    def add_rates(self, sim, a, dh):
+        return None
+
+    def dt_limit(self, sim) -> float:
+        dh = sim.dh
+        if dh is None or dh.shape[0] == 0:
+            return np.inf
+        p = sim.particles
+        if self.mass_flux:
+            worst = _max_rate_ratio_mass_flux(dh, p.h, p.m, p.rho, p.volume0, p.material,
+                                              self.scale, self.h_ev0, self.H_v)
+        else:
+            worst = _max_rate_ratio(dh, p.material, self.scale)
+        return self.fraction / worst if worst > 0 else np.inf

@@ -46,12 +46,13 @@ import numpy as np
 from numba import njit
 
 from sph_server import particles as P
+from sph_server.ejection import EjectionLimit
 from sph_server.heat_sources import deposit, triangle_centroids_areas
 from sph_server.keyhole_measures import axial_depth, measure_keyhole
-from sph_server.melt_physics import EjectionLimit, HeatingLimit, PhaseChangeStep
 from sph_server.output import (CHECKPOINT_NAME, RunFolder, WallClock, _atomic_write_text, frame_fields,
                                resume_state, run_scene, scene_identity, write_checkpoint,
                                write_resolved_scene, write_vtu, write_pvd)
+from sph_server.phase_change import HeatingLimit, PhaseChangeStep
 from sph_server.scene import load_scene
 from sph_server.simulation import Simulation
 from sph_server.surface_detection import detect_surface

@@ -190,7 +190,7 @@ class SolverConfig:
     heating_fraction : float — heating limit of a scene with a laser or phase change: no
         particle's enthalpy may change by more than this fraction of min(H_f, 100 K c_s) in
         one step, dt <= heating_fraction min(H_f, 100 K c_s) / |dh/dt|max
-        (``sph_server.melt_physics.HeatingLimit``). Default 0.1; its error against the
+        (``sph_server.phase_change.HeatingLimit``). Default 0.1; its error against the
         fraction is measured in docs/work_precision.md. In (0, 1].
     conduction : str — the heat-conduction sum (``sph_server.heat_conduction``):
         ``"corrected"`` (default): Cleary & Monaghan with mirror-image terms at free

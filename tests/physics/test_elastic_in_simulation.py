@@ -29,7 +29,7 @@ from sph_server import particles as P
 from sph_server.elastic_solid import ElasticSolid, elastic_moduli
 from sph_server.enthalpy import h_liquidus, thermo_params
 from sph_server.materials import load_material
-from sph_server.melt_physics import PhaseChangeStep
+from sph_server.phase_change import PhaseChangeStep
 from sph_server.scene import SceneError, scene_from_dict
 from sph_server.simulation import Simulation
 from sph_server.wcsph import tait_pressure

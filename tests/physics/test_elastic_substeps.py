@@ -25,7 +25,7 @@ import pytest
 
 from sph_server import particles as P
 from sph_server.enthalpy import h_liquidus, thermo_params
-from sph_server.melt_physics import PhaseChangeStep
+from sph_server.phase_change import PhaseChangeStep
 from sph_server.scene import SceneError
 from sph_server.simulation import Simulation
 

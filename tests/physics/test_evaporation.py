@@ -14,8 +14,7 @@ import pytest
 from sph_server import enthalpy as en
 from sph_server.heat_sources import deposit
 from sph_server.materials import load_material
-from sph_server.melt_physics import HeatingLimit, PhaseChangeStep
-from sph_server.phase_change import MIN_VOLUME_FRACTION, evaporate_mass
+from sph_server.phase_change import MIN_VOLUME_FRACTION, HeatingLimit, PhaseChangeStep, evaporate_mass
 from sph_server.scene import scene_from_dict
 from sph_server.simulation import Simulation
 

@@ -11,7 +11,8 @@ from scipy.special import erf, erfc
 
 from sph_server import enthalpy as en
 from sph_server.materials import load_material
-from sph_server.phase_change import WALL, apply_phase_change
+from sph_server.particles import KIND_WALL
+from sph_server.phase_change import apply_phase_change
 
 
 def _arrays(h, material=None, kind=None, phase=None):
@@ -39,7 +40,7 @@ def test_transitions_with_hysteresis_and_deletion_booking():
     h = np.array([h_sol + 0.5 * fe.H_f, h_liq + 1.0, h_sol + 0.5 * fe.H_f, h_sol - 1.0,
                   h_ev1 + 10.0, h_ev1 + 1e6])
     phase = np.array([0, 0, 1, 1, 0, 0])
-    kind = np.array([0, 0, 0, 0, 0, WALL])
+    kind = np.array([0, 0, 0, 0, 0, KIND_WALL])
     a = _arrays(h, kind=kind, phase=phase)
     n_ev, m_ev, e_ev = _call(a, params)
     assert list(a["phase"]) == [0, 1, 1, 0, 1, 0]

@@ -4,7 +4,7 @@ A semi-infinite iron solid at its melting point T_m is melted by a wall held at
 T_w = T_m + ΔT (``scenes/stefan_1d.toml``: a quasi-1D 2D strip, heat conduction and phase
 change on, fluid off, so the particles stay put and only the enthalpy evolves). The scene runs
 through the coupled runner (``sph_server.runner.CoupledRun``, no laser), which applies
-``sph_server.melt_physics.PhaseChangeStep`` after every SPH step, as a real run does.
+``sph_server.phase_change.PhaseChangeStep`` after every SPH step, as a real run does.
 
 Exact one-phase solution (Neumann; Carslaw & Jaeger 1959, sect. 11.2, with the solid at T_m):
 

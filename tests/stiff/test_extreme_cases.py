@@ -27,7 +27,7 @@ from raytracer_client.tracer import trace
 from sph_server import enthalpy as en
 from sph_server.integrator import SolverError
 from sph_server.materials import load_material
-from sph_server.melt_physics import PhaseChangeStep
+from sph_server.phase_change import PhaseChangeStep
 from sph_server.scene import scene_from_dict
 from sph_server.simulation import Simulation
 from tests.direct_exchange import run_direct
