@@ -11,7 +11,8 @@ B. a constant absorbed intensity I on A, the particle entering the evaporation r
    h_ev0: after n steps its excess is e_n = n I A Δt/m, so eq. 4 gives Q_s = n I A. The
    first step gives I A for every Δt; averaged over the particle's life in the range
    (N = H_v m/(I A Δt) steps) it gives (N+1)/2 · I A ∝ 1/Δt. The increment form
-   (sph_server.recoil.evaporation_power_increment) gives I A at every step.
+   [e(h_new) − e(h_old)]⁺ m/Δt (in the solver its rate form m max(dh/dt, 0),
+   sph_server.recoil.RecoilPressure) gives I A at every step.
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
-"""Recoil pressure of evaporation: Chen & Wang (2001) closure as used in paper §2.2.
+"""Recoil pressure of evaporation (paper §2.2): the Chen & Wang (2001) closure and the term
+that applies it to the melt's surface.
 
-Equations (paper numbering; k_B Boltzmann's constant, p0 = 1 atm):
-
+The closure (paper numbering; k_B Boltzmann's constant, p0 = 1 atm)
+-------------------------------------------------------------------
 * eq. 2   p_s = Q_s / (A H_v) · sqrt(π k_B T_s / (2 m_v))            recoil pressure
 * eq. 3   (p_a + p_s) / p0 = exp(m_v H_v / k_B · (1/T_v − 1/T_s))    Clausius–Clapeyron
 * eq. 4   Q_s = {h − [c_s T_m + H_f + c_l (T_e − T_l)]} m / Δt        power into evaporation
@@ -11,39 +12,75 @@ Equations (paper numbering; k_B Boltzmann's constant, p0 = 1 atm):
 with B = m_v H_v / k_B [K], a = p_a/p0 and b = Q_s/(p0 A H_v) sqrt(π k_B/(2 m_v)) [K^-1/2],
 so f(T) = a + b √T − X(T), X(T) = E e^{−B/T}, E = e^{B/T_v}.
 
-Where eq. 5 has a root
-    f > 0 on (0, r1): the smallest root r1 is the physical one (T_s rises continuously from
-    the saturation temperature at p_a as Q_s grows). X(T) is bounded by E while b√T grows, so
-    f has a local minimum T2 (f' = 0 ⇒ b√T = 2 u X with u = B/T, so f(T2) = a − X (1 − 2u)).
-    A root exists iff that minimum is ≤ 0. At the threshold the minimum touches zero:
-    e^{−u*} (1 − 2u*) = a/E on 0 < u* ≤ 1/2, T* = B/u*, b* = 2 E u*^{3/2} e^{−u*}/√B.
-    f(T; b) grows with b, so a root exists **iff b ≤ b*** (exactly), and then
-    f(T*; b) ≤ f(T*; b*) = 0: [T_lo, T*] brackets r1 for any T_lo < r1 with f(T_lo) > 0
-    (T_lo = T_sat(p_a) when p_a > 0). For iron at 1 atm the threshold is an evaporation
-    mass flux Q_s/(A H_v) of 6.55e6 kg/(m² s) (T* ≈ 8.2e4 K) — far beyond the temperatures
-    where the closure means anything (Fe's critical point is near 9000 K), but it is the
-    model's edge.
+Where eq. 5 has a root: f > 0 on (0, r1), and the smallest root r1 is the physical one (T_s
+rises continuously from the saturation temperature at p_a as Q_s grows). X(T) is bounded by
+E while b√T grows, so f has a local minimum T2 (f' = 0 ⇒ b√T = 2 u X with u = B/T, so
+f(T2) = a − X (1 − 2u)); a root exists iff that minimum is ≤ 0. At the threshold it touches
+zero: e^{−u*} (1 − 2u*) = a/E on 0 < u* ≤ 1/2, T* = B/u*, b* = 2 E u*^{3/2} e^{−u*}/√B.
+f(T; b) grows with b, so a root exists **iff b ≤ b*** (exactly), and then [T_lo, T*]
+brackets r1 for any T_lo < r1 with f(T_lo) > 0 (T_lo = T_sat(p_a) when p_a > 0). For iron
+at 1 atm the threshold is a mass flux Q_s/(A H_v) of 6.55e6 kg/(m² s) (T* ≈ 8.2e4 K) — far
+beyond where the closure means anything (Fe's critical point is near 9000 K), but it is the
+model's edge.
 
 Solver (per element, numba): Newton (eqs. 6–7) from T_v, each iterate kept inside the
 bracket [T_lo, T*], which shrinks by the sign of f; a step that would leave it (or f' ≥ 0) is
-replaced by bisection. So it always returns, in ≤ 200 iterations, with |ΔT| ≤ 1e-12 T.
+replaced by bisection. It always returns, in ≤ 200 iterations, with |ΔT| ≤ 1e-12 T.
 
-Rules outside the root's range (documented contract behaviour, DESIGN.md):
+Rules outside the root's range (the contract of DESIGN.md):
 * Q_s ≤ 0: p_s = 0 and T_s = T_sat(p_a) = 1/(1/T_v − ln(p_a/p0)/B), the root of eq. 5
   with Q_s = 0 (converged = True); for p_a = 0 there is no such root: T_s = 0, converged = False.
 * b > b* (no root): **saturation at the threshold** — T_s = T*, p_s = p0 b* √T*
-  (= p_sat(T*) − p_a), converged = False. T_s and p_s are then continuous and non-decreasing in
-  Q_s across the threshold; the flag tells the caller that Q_s was beyond the model (with
-  eq. 4 this means Δt was too small for the excess enthalpy, see docs/recoil_dt_study.md).
+  (= p_sat(T*) − p_a), converged = False; T_s and p_s are continuous and non-decreasing in
+  Q_s across the threshold (with eq. 4 this means Δt was too small for the excess enthalpy,
+  docs/recoil_dt_study.md).
 
-Use from a step::
+Which particles evaporate, and how much (the term, :class:`RecoilPressure`)
+-------------------------------------------------------------------------
+A liquid particle i whose enthalpy is in the evaporation range (h_ev0 ≤ h_i < h_ev1) and
+that lies on the free surface (cover-vector test, paper eqs. 11–12, outward unit normal
+n̂_i) spends the power Q_s,i in evaporation: by eq. 4, Q_s,i = (h_i − h_ev0) m_i / Δt
+(``mode = "eq4"``, the paper's), or by default (``mode = "increment"``) the power that flows
+into the evaporation range now, Q_s,i = m_i max(dh_i/dt, 0). Eq. 4 makes p_s grow as 1/Δt
+at a fixed excess enthalpy (docs/recoil_dt_study.md); the rate form gives the same T_s, p_s
+at every Δt for a particle absorbing a given power. (With ``[physics] evaporation =
+"mass_flux"`` the vapour leaves after every step and h is back at h_ev0, so eq. 4's excess is
+the step's own and the two agree to O(Δt).) Evaporating particles that are not on the
+surface get no recoil (their vapour has nowhere to go).
 
-    rp = recoil_params(material, p_ambient)                        # once, (N_RECOIL,) float64
-    evaporation_power_kernel(p.h, p.m, dt, thermo, Q_s)            # eq. 4, W per particle
-    surface_state_kernel(Q_s[s], area[s], rp, T_s, p_s, conv)      # s: surface particles
-    # then apply p_s on the surface of the surrounding particles (the momentum equation's job)
+The area A of eqs. 2 and 5 (``[physics] recoil_area``, :func:`recoil_area`):
+* ``"particle"`` (default): A = dx^(dim−1), the patch one particle stands for: ṁ_i is the
+  local mass flux — the one ``sph_server.phase_change.evaporate_mass`` removes — and eq. 5
+  gives the local surface temperature (the closure applied pointwise; physics_data.md §3.2),
+  independent of the spot and of dx.
+* ``"spot"``: A = π r_spot² (3D; 2 r_spot per unit depth in 2D) — the paper's words "A is the
+  area of the laser spot at the surface" (eq. 2): each particle's share of the spot-mean
+  pressure; T_s stays near T_v and p_s,i ∝ Q_s,i / A_spot.
+Both give the same total force to within the √T_s of the vapour's speed: F_i = p_s,i A =
+(Q_s,i/H_v) √(π k_B T_s,i/(2 m_v)), the momentum flux of the vapour mass flux Q_s,i/H_v.
 
-or, from Python, the contract function ``surface_state(q_s, area, mat, p_ambient)``.
+Where the pressure acts: F_i = p_s,i A of each evaporating surface particle is spread over
+the liquid surface particles j in reach of i (i among them) whose surface faces the same way,
+along their own inward normal,
+
+    f_j = F_i w_ij V_j / Σ_k w_ik V_k,        a_j += −f_j n̂_j / m_j,
+
+with w_ij = W(|x_i − x_j|, h) within 2h (``"particle"``), or w_ij = 1 within r_A = sqrt(A/π)
+(3D; A/2 in 2D) (``"spot"``). Σ_j f_j = F_i exactly, so the force on the melt is ∫ p_s dA;
+the volume weights V_j = m_j/ρ_j (as the heat sources' ζ_s, paper eq. 10) give every
+receiver of one source the same acceleration whatever its mass. For a flat surface under a
+uniform flux the pressure on every receiver away from the region's edge is p_s
+(tests/physics/test_recoil_force.py).
+
+Outputs per particle (for frames): ``p_recoil`` (Pa) — the pressure acting on particle j,
+Σ f_j / dx^(dim−1); ``p_evap`` (Pa) — eq. 2's p_s,i of an evaporating particle;
+``T_surface`` (K) — its T_s. ``last_force_N`` and ``last_vapour_kg_s`` are Σ_i F_i and
+Σ_i Q_s,i/H_v of the last evaluation. Δt in eq. 4 (``mode = "eq4"`` only) is the previous
+step's (``sim.dt``); at the first step eq. 4 applies no recoil.
+
+Use from Python: the contract function ``surface_state(q_s, area, mat, p_ambient)``; from a
+step, :class:`RecoilPressure` (``add_rates``), or the kernels: ``recoil_params`` (once),
+``evaporation_power_kernel`` (eq. 4), ``surface_state_kernel`` (eqs. 5 and 2).
 """
 
 from __future__ import annotations
@@ -54,11 +91,14 @@ import numpy as np
 from numba import njit
 
 from sph_server.enthalpy import H_EV0, H_V
+from sph_server.kernels import distance2, kernel_w
+from sph_server.surface_detection import detect_surface_kernel
 
 __all__ = [
     "K_B", "P_ATM", "N_RECOIL", "recoil_params", "existence_threshold", "surface_state",
-    "surface_state_kernel", "eq5", "evaporation_power", "evaporation_power_kernel",
-    "evaporation_power_increment", "evaporation_power_increment_kernel",
+    "surface_state_kernel", "surface_state_one", "eq5", "evaporation_power",
+    "evaporation_power_kernel", "evaporation_power_one",
+    "recoil_area", "RecoilPressure",
 ]
 
 K_B = 1.380649e-23   # J/K, exact (SI 2019)
@@ -174,8 +214,24 @@ def _solve_one(b, rp):
 
 
 @njit(cache=True)
+def surface_state_one(q, area, rp):
+    """Eq. 5 by safeguarded Newton, then eq. 2, for one element: returns (T_s K, p_s Pa, converged).
+
+    q : float, W — Q_s (finite); area : float, m² — A (> 0); rp : (N_RECOIL,) float64 —
+    :func:`recoil_params`. Rules where eq. 5 has no root: module docstring.
+    """
+    if q <= 0.0:
+        return rp[_TSAT], 0.0, rp[_A] > 0.0
+    b = rp[_BETA] * q / area
+    if b > rp[_BSTAR]:
+        return rp[_TSTAR], rp[_P0] * rp[_BSTAR] * math.sqrt(rp[_TSTAR]), False
+    T, ok = _solve_one(b, rp)
+    return T, rp[_P0] * b * math.sqrt(T), ok   # eq. 2
+
+
+@njit(cache=True)
 def surface_state_kernel(q_s, area, rp, T_out, p_out, converged):
-    """Eq. 5 by safeguarded Newton, then eq. 2, element by element.
+    """:func:`surface_state_one` element by element.
 
     Parameters
     ----------
@@ -186,24 +242,8 @@ def surface_state_kernel(q_s, area, rp, T_out, p_out, converged):
     p_out : (n,) float64, Pa — written: p_s.
     converged : (n,) bool — written: True where eq. 5 has a root (rules in module docstring).
     """
-    b_star, T_star, P0 = rp[_BSTAR], rp[_TSTAR], rp[_P0]
     for i in range(q_s.shape[0]):
-        q = q_s[i]
-        if q <= 0.0:
-            T_out[i] = rp[_TSAT]
-            p_out[i] = 0.0
-            converged[i] = rp[_A] > 0.0
-            continue
-        b = rp[_BETA] * q / area[i]
-        if b > b_star:
-            T_out[i] = T_star
-            p_out[i] = P0 * b_star * math.sqrt(T_star)
-            converged[i] = False
-            continue
-        T, ok = _solve_one(b, rp)
-        T_out[i] = T
-        p_out[i] = P0 * b * math.sqrt(T)   # eq. 2
-        converged[i] = ok
+        T_out[i], p_out[i], converged[i] = surface_state_one(q_s[i], area[i], rp)
 
 
 def surface_state(q_s, area, mat, p_ambient):
@@ -247,27 +287,32 @@ def surface_state(q_s, area, mat, p_ambient):
 
 
 @njit(cache=True)
-def evaporation_power_kernel(h, m, dt, params, out):
-    """Q_s of paper eq. 4 per particle: out = clip(h − h_ev0, 0, H_v) m / Δt.
+def evaporation_power_one(h, m, dt, h_ev0, H_v):
+    """Q_s of paper eq. 4 for one particle: clip(h − h_ev0, 0, H_v) m / Δt [W].
 
-    Parameters
-    ----------
-    h : (n,) float64, J/kg; m : (n,) float64, kg; dt : float, s.
-    params : (N_THERMO,) float64 — ``sph_server.enthalpy.thermo_params``.
-    out : (n,) float64, W — written.
-
-    The excess over h_ev0 is clipped at H_v (beyond it the particle is deleted; the rest is
-    not evaporation). Stiffness: Q_s ∝ m/Δt for a given excess enthalpy, so halving Δt doubles
-    Q_s and the recoil pressure follows (docs/recoil_dt_study.md).
+    h : J/kg; m : kg; dt : s; h_ev0, H_v : J/kg (``sph_server.enthalpy``). The excess over
+    h_ev0 is clipped at H_v (beyond it the particle is deleted; the rest is not evaporation).
+    Stiffness: Q_s ∝ m/Δt for a given excess enthalpy, so halving Δt doubles Q_s and the
+    recoil pressure follows (docs/recoil_dt_study.md).
     """
-    h0, Hv = params[H_EV0], params[H_V]
+    e = h - h_ev0
+    if e < 0.0:
+        e = 0.0
+    elif e > H_v:
+        e = H_v
+    return e * m / dt
+
+
+@njit(cache=True)
+def evaporation_power_kernel(h, m, dt, params, out):
+    """:func:`evaporation_power_one` per particle.
+
+    h : (n,) float64, J/kg; m : (n,) float64, kg; dt : float, s;
+    params : (N_THERMO,) float64 — ``sph_server.enthalpy.thermo_params``; out : (n,) float64,
+    W — written.
+    """
     for i in range(h.shape[0]):
-        e = h[i] - h0
-        if e < 0.0:
-            e = 0.0
-        elif e > Hv:
-            e = Hv
-        out[i] = e * m[i] / dt
+        out[i] = evaporation_power_one(h[i], m[i], dt, params[H_EV0], params[H_V])
 
 
 def evaporation_power(h, m, dt, params, out=None):
@@ -282,31 +327,290 @@ def evaporation_power(h, m, dt, params, out=None):
     return out
 
 
+# --------------------------------------------------------------------------- the term
+
+#: a receiver's normal must lie within 60° of the evaporating particle's (the same face)
+FACING_COS = 0.5
+
+
 @njit(cache=True)
-def evaporation_power_increment_kernel(h_new, h_old, m, dt, params, out):
-    """Δt-consistent alternative to eq. 4: the power that entered the evaporation range
-    during this step, out = [c(h_new) − c(h_old)]⁺ m / Δt with c(h) = clip(h − h_ev0, 0, H_v).
+def _candidates(h, dh, phase, mobile, material, thermo, mode_increment, out):
+    """out[i] = mobile liquid particle on the evaporation plateau that evaporates now."""
+    n = 0
+    for i in range(h.shape[0]):
+        p = thermo[material[i]]
+        ok = mobile[i] != 0 and phase[i] == 1 and p[H_EV0] <= h[i] < p[H_EV0] + p[H_V]
+        if ok:
+            ok = dh[i] > 0.0 if mode_increment else h[i] > p[H_EV0]
+        out[i] = ok
+        if ok:
+            n += 1
+    return n
 
-    For a particle absorbing a constant power P this is P (independent of Δt), where eq. 4
-    gives n P after n steps in the range (docs/recoil_dt_study.md). Arrays as in
-    :func:`evaporation_power_kernel`; h_old : (n,) float64, J/kg, the enthalpy before the step.
+
+@njit(cache=True)
+def _mark_reach_csr(cand, mobile, nbr_start, nbr_idx, out):
+    """out = cand ∪ mobile neighbours (in the list) of cand."""
+    for i in range(cand.shape[0]):
+        if cand[i]:
+            out[i] = True
+            for k in range(nbr_start[i], nbr_start[i + 1]):
+                j = nbr_idx[k]
+                if mobile[j] != 0:
+                    out[j] = True
+
+
+@njit(cache=True)
+def _mark_reach_radius(cand_idx, sel, x, radius, out):
+    """out[j] = True for j in sel within radius of some cand_idx particle (brute force)."""
+    r2max = radius * radius
+    for q in range(sel.shape[0]):
+        j = sel[q]
+        for k in range(cand_idx.shape[0]):
+            i = cand_idx[k]
+            r2 = distance2(x, i, x, j)
+            if r2 < r2max:
+                out[j] = True
+                break
+
+
+@njit(cache=True)
+def _sources(idx, is_surface, normal, h, dh, m, material, thermo, recoil, area, dt, mode_increment,
+             q_out, F_out, T_out, p_out):
+    """Eq. 4 (or its rate form) → eqs. 5, 2 for the candidate particles idx.
+
+    q_out[k] (W), F_out[k] = p_s A (N); 0 where idx[k] is not on the surface or has no
+    normal. Returns the number of evaluations where eq. 5 had no root."""
+    dim = normal.shape[1]
+    n_unconverged = 0
+    for k in range(idx.shape[0]):
+        i = idx[k]
+        q_out[k] = 0.0
+        F_out[k] = 0.0
+        nn = 0.0
+        for d in range(dim):
+            nn += normal[i, d] * normal[i, d]
+        if not is_surface[i] or nn == 0.0:
+            continue
+        mat = material[i]
+        if mode_increment:
+            q = m[i] * max(dh[i], 0.0)
+        else:
+            q = evaporation_power_one(h[i], m[i], dt, thermo[mat, H_EV0], thermo[mat, H_V])
+        if q <= 0.0:
+            continue
+        T_s, p_s, ok = surface_state_one(q, area, recoil[mat])
+        if not ok:
+            n_unconverged += 1
+        q_out[k] = q
+        F_out[k] = p_s * area
+        T_out[i] = T_s
+        p_out[i] = p_s
+    return n_unconverged
+
+
+@njit(cache=True)
+def _facing(normal, i, j):
+    """n̂_i · n̂_j > cos 60°: j's surface faces the same way as i's."""
+    c = 0.0
+    for d in range(normal.shape[1]):
+        c += normal[i, d] * normal[j, d]
+    return c > FACING_COS
+
+
+@njit(cache=True)
+def _push(j, f, m, normal, area_lattice, a, p_out):
+    """Receiver j takes the force f (N) along its inward normal: a_j −= f n̂_j / m_j."""
+    for d in range(normal.shape[1]):
+        a[j, d] -= f / m[j] * normal[j, d]
+    p_out[j] += f / area_lattice
+
+
+@njit(cache=True)
+def _spread_kernel(idx, F, recv, normal, x, m, rho, nbr_start, nbr_idx, h, w_norm, kernel,
+                   area_lattice, a, p_out):
+    """f_j = F_i W_ij V_j / Σ_k W_ik V_k over receivers j ∈ {i} ∪ list neighbours within 2h
+    whose surface faces the same way (:func:`_facing`)."""
+    for k in range(idx.shape[0]):
+        if F[k] <= 0.0:
+            continue
+        i = idx[k]
+        S = kernel_w(0.0, h, w_norm, kernel) * m[i] / rho[i]
+        for q in range(nbr_start[i], nbr_start[i + 1]):
+            j = nbr_idx[q]
+            if recv[j] and _facing(normal, i, j):
+                S += kernel_w(math.sqrt(distance2(x, i, x, j)), h, w_norm, kernel) * m[j] / rho[j]
+        c = F[k] / S
+        _push(i, c * kernel_w(0.0, h, w_norm, kernel) * m[i] / rho[i], m, normal, area_lattice,
+              a, p_out)
+        for q in range(nbr_start[i], nbr_start[i + 1]):
+            j = nbr_idx[q]
+            if recv[j] and _facing(normal, i, j):
+                f = c * kernel_w(math.sqrt(distance2(x, i, x, j)), h, w_norm, kernel) * m[j] / rho[j]
+                if f > 0.0:
+                    _push(j, f, m, normal, area_lattice, a, p_out)
+
+
+@njit(cache=True)
+def _spread_tophat(idx, F, recv_idx, normal, x, m, rho, radius, area_lattice, a, p_out):
+    """f_j = F_i V_j / Σ_k V_k over the receivers recv_idx within radius of i (i among them)."""
+    r2max = radius * radius
+    for k in range(idx.shape[0]):
+        if F[k] <= 0.0:
+            continue
+        i = idx[k]
+        S = 0.0
+        for q in range(recv_idx.shape[0]):
+            j = recv_idx[q]
+            if distance2(x, i, x, j) < r2max and _facing(normal, i, j):
+                S += m[j] / rho[j]
+        c = F[k] / S
+        for q in range(recv_idx.shape[0]):
+            j = recv_idx[q]
+            if distance2(x, i, x, j) < r2max and _facing(normal, i, j):
+                _push(j, c * m[j] / rho[j], m, normal, area_lattice, a, p_out)
+
+
+def recoil_area(mode: str, dim: int, dx: float, spot_radius_m: float | None) -> float:
+    """A of eqs. 2 and 5 (m² in 3D, m per unit depth in 2D) for ``[physics] recoil_area``.
+
+    "particle": dx^(dim−1); "spot": π r_spot² (3D) or 2 r_spot (2D), r_spot the laser spot's
+    radius (spot_diameter_m / 2). See the module docstring for the sources and the default.
     """
-    h0, Hv = params[H_EV0], params[H_V]
-    for i in range(h_new.shape[0]):
-        e1 = min(max(h_new[i] - h0, 0.0), Hv)
-        e0 = min(max(h_old[i] - h0, 0.0), Hv)
-        d = e1 - e0
-        out[i] = d * m[i] / dt if d > 0.0 else 0.0
+    if mode == "particle":
+        return dx ** (dim - 1)
+    if mode == "spot":
+        if spot_radius_m is None or not (spot_radius_m > 0 and math.isfinite(spot_radius_m)):
+            raise ValueError(f"recoil area 'spot' needs the laser spot radius > 0 m, got {spot_radius_m!r}")
+        return math.pi * spot_radius_m ** 2 if dim == 3 else 2.0 * spot_radius_m
+    raise ValueError(f"recoil area must be 'particle' or 'spot', got {mode!r}")
 
 
-def evaporation_power_increment(h_new, h_old, m, dt, params, out=None):
-    """Python wrapper of :func:`evaporation_power_increment_kernel`; returns out (W)."""
-    h_new = np.ascontiguousarray(h_new, dtype=np.float64)
-    h_old = np.ascontiguousarray(h_old, dtype=np.float64)
-    m = np.ascontiguousarray(m, dtype=np.float64)
-    if not (np.isfinite(dt) and dt > 0.0):
-        raise ValueError(f"evaporation_power_increment: dt must be finite and > 0 s, got {dt!r}")
-    if out is None:
-        out = np.empty_like(h_new)
-    evaporation_power_increment_kernel(h_new, h_old, m, float(dt), params, out)
-    return out
+class RecoilPressure:
+    """Registered SPH term: recoil pressure of the evaporating surface on the melt's surface layer.
+
+    Parameters
+    ----------
+    materials : sequence of Material (row = particle ``material`` index)
+    thermo : (n_mat, N_THERMO) float64 — ``sph_server.enthalpy.thermo_params_table``
+    p_ambient : float, Pa
+    cone_angle_rad : float — scan-cone apex angle of the surface test (paper: 60°)
+    mode : "increment" (default: Δt-consistent, docs/recoil_dt_study.md) or "eq4" (the
+        paper's eq. 4 as written, whose pressure grows as 1/Δt)
+    area : "particle" (default) or "spot" — A of eqs. 2 and 5 and where the pressure acts
+        (module docstring)
+    spot_radius_m : float, m — the laser spot radius; needed for ``area = "spot"``
+    """
+
+    name = "recoil_pressure"
+
+    def __init__(self, materials, thermo, p_ambient=101325.0, cone_angle_rad=np.pi / 3, mode="increment",
+                 area="particle", spot_radius_m=None):
+        if mode not in ("eq4", "increment"):
+            raise ValueError(f"recoil mode must be 'eq4' or 'increment', got {mode!r}")
+        if area not in ("particle", "spot"):
+            raise ValueError(f"recoil area must be 'particle' or 'spot', got {area!r}")
+        if area == "spot":
+            recoil_area("spot", 3, 1.0, spot_radius_m)  # checks the radius
+        self.thermo = np.ascontiguousarray(thermo)
+        self.recoil = np.stack([recoil_params(m, p_ambient) for m in materials])
+        self.cone = float(cone_angle_rad)
+        self.mode_increment = mode == "increment"
+        self.area_mode = area
+        self.spot_radius_m = spot_radius_m
+        self.T_surface = np.zeros(0)
+        self.p_recoil = np.zeros(0)
+        self.p_evap = np.zeros(0)
+        self.last_force_N = 0.0
+        self.last_vapour_kg_s = 0.0
+        self.unconverged = 0  # evaluations where eq. 5 had no root (Q_s beyond the model)
+
+    def _resize(self, n):
+        if self.p_recoil.shape[0] != n:
+            self.T_surface = np.zeros(n)
+            self.p_recoil = np.zeros(n)
+            self.p_evap = np.zeros(n)
+
+    def on_permute(self, order):
+        for name in ("T_surface", "p_recoil", "p_evap"):
+            arr = getattr(self, name)
+            if arr.shape[0] > int(np.max(order, initial=-1)):
+                setattr(self, name, arr[order])
+
+    def after_step(self, sim):
+        """Per-step hook of the runner (nothing to keep: the rate form is stateless)."""
+        self._resize(sim.particles.n)
+
+    def area(self, sim) -> float:
+        """A of eqs. 2 and 5 for this simulation (m², or m per unit depth in 2D)."""
+        return recoil_area(self.area_mode, sim.dim, sim.dx, self.spot_radius_m)
+
+    def add_rates(self, sim, a, dh):
+        p = sim.particles
+        n = p.n
+        self._resize(n)
+        self.p_recoil[:] = 0.0
+        self.p_evap[:] = 0.0
+        self.T_surface[:] = 0.0
+        self.last_force_N = 0.0
+        self.last_vapour_kg_s = 0.0
+        if n == 0 or dh is None or (not self.mode_increment and sim.dt <= 0.0):
+            return
+        cand = np.zeros(n, dtype=np.bool_)
+        if _candidates(p.h, dh, p.phase, sim.mobile, p.material, self.thermo, self.mode_increment,
+                       cand) == 0:
+            return
+        n_real = getattr(sim, "n_real", n)
+        gh = sim.ghosts if n_real < n else None
+        if gh is not None:  # symmetry ghosts: their rates are their sources', not evaluated here
+            cand[n_real:] = False
+        A = self.area(sim)
+        spot = self.area_mode == "spot"
+        # the surface layer in reach of the candidates: classify it together with them
+        reach = np.zeros(n, dtype=np.bool_)
+        cand_idx = np.flatnonzero(cand)
+        if spot:
+            radius = math.sqrt(A / math.pi) if sim.dim == 3 else 0.5 * A
+            lo = p.x[cand_idx].min(axis=0) - radius
+            hi = p.x[cand_idx].max(axis=0) + radius
+            sel = np.flatnonzero(np.all((p.x > lo) & (p.x < hi), axis=1) & (sim.mobile != 0))
+            _mark_reach_radius(cand_idx, sel, p.x, radius, reach)
+            reach |= cand
+        else:
+            _mark_reach_csr(cand, sim.mobile, sim.nbr_start, sim.nbr_idx, reach)
+        if gh is not None:
+            # a ghost in reach stands for its source (whose row holds the neighbours): classify
+            # the source, then mirror its surface state onto the ghost
+            reach[gh.src[reach[n_real:n_real + gh.n_ghost]]] = True
+            reach[n_real:] = False
+        is_surface = np.zeros(n, dtype=np.bool_)
+        normal = np.zeros((n, sim.dim))
+        detect_surface_kernel(p.x, sim.nbr_start, sim.nbr_idx, sim.support, self.cone, reach,
+                              is_surface, normal)
+        if gh is not None:
+            gh.copy_scalar(is_surface)
+            gh.copy_vector(normal)
+        recv = is_surface & (sim.mobile != 0) & np.any(normal != 0.0, axis=1)
+        q_s = np.empty(cand_idx.size)
+        F = np.empty(cand_idx.size)
+        self.unconverged += _sources(cand_idx, is_surface, normal, p.h, dh, p.m, p.material,
+                                     self.thermo, self.recoil, A, max(sim.dt, 1e-300),
+                                     self.mode_increment, q_s, F, self.T_surface, self.p_evap)
+        area_lattice = sim.dx ** (sim.dim - 1)
+        # with symmetry planes the share a real candidate gives a ghost receiver is, mirrored,
+        # the share the candidate's mirror image gives the ghost's source: fold it back
+        a_out = a if gh is None else np.zeros_like(a)
+        if spot:
+            _spread_tophat(cand_idx, F, np.flatnonzero(recv), normal, p.x, p.m, p.rho, radius,
+                           area_lattice, a_out, self.p_recoil)
+        else:
+            _spread_kernel(cand_idx, F, recv, normal, p.x, p.m, p.rho, sim.nbr_start, sim.nbr_idx,
+                           sim.h, sim.sigma, sim.kernel, area_lattice, a_out, self.p_recoil)
+        if gh is not None:
+            g = gh.n_ghost
+            np.add.at(a_out, gh.src, a_out[n_real:n_real + g] * gh.sign)
+            np.add.at(self.p_recoil, gh.src, self.p_recoil[n_real:n_real + g])
+            a[:n_real] += a_out[:n_real]
+        self.last_force_N = float(F.sum())
+        hv = self.thermo[p.material[cand_idx], H_V]
+        self.last_vapour_kg_s = float(np.sum(q_s / hv))

@@ -238,7 +238,7 @@ class CoupledRun:
         self.recoil = None
         if scene.physics.recoil:
             from sph_server.enthalpy import thermo_params_table
-            from sph_server.recoil_force import RecoilPressure
+            from sph_server.recoil import RecoilPressure
 
             self.recoil = RecoilPressure(sim.materials, thermo_params_table(sim.materials),
                                          scene.physics.ambient_pressure,

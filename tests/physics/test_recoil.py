@@ -10,9 +10,8 @@ from scipy.optimize import brentq, minimize_scalar
 
 from sph_server import enthalpy as en
 from sph_server.materials import load_material
-from sph_server.recoil import (K_B, P_ATM, evaporation_power, evaporation_power_increment,
-                               existence_threshold, recoil_params, surface_state,
-                               surface_state_kernel)
+from sph_server.recoil import (K_B, P_ATM, evaporation_power, existence_threshold,
+                               recoil_params, surface_state, surface_state_kernel)
 
 FE, AL = load_material("iron"), load_material("aluminium")
 
@@ -174,20 +173,18 @@ def test_evaporation_power_eq4_and_its_dt_stiffness():
         evaporation_power(h, m, 0.0, params)
 
 
-def test_increment_form_gives_absorbed_power_independent_of_dt():
-    """A particle absorbing P [W] in the evaporation range: the increment form returns P for
-    every Δt, while eq. 4 returns the accumulated n P after n steps."""
+def test_eq4_returns_the_accumulated_excess():
+    """A particle absorbing P [W] in the evaporation range: eq. 4 returns the accumulated
+    n P after n steps (the reason RecoilPressure's default is the rate form m max(dh/dt, 0),
+    tested in test_recoil_force.py)."""
     params = en.thermo_params(FE)
     m, P = 7e-12, 1e-3
     for dt in (1e-9, 1e-8, 1e-7):
         h = np.array([en.h_evap_start(params) + 1.0])
-        Qs_eq4, Qs_inc = [], []
+        Qs_eq4 = []
         for step in range(5):
-            h_old = h.copy()
             h += P * dt / m
-            Qs_inc.append(evaporation_power_increment(h, h_old, np.array([m]), dt, params)[0])
             Qs_eq4.append(evaporation_power(h, np.array([m]), dt, params)[0])
-        assert np.allclose(Qs_inc, P, rtol=1e-6)
         assert np.allclose(Qs_eq4, P * np.arange(1, 6) + 1.0 * m / dt, rtol=1e-6)
 
 

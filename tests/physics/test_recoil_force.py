@@ -1,12 +1,11 @@
-"""Recoil pressure as a force (sph_server.recoil_force) against the contract surface_state."""
+"""Recoil pressure as a force (sph_server.recoil) against the contract surface_state."""
 
 import numpy as np
 import pytest
 
 from sph_server.enthalpy import H_EV0, H_V, thermo_params_table
 from sph_server.materials import load_material
-from sph_server.recoil import surface_state
-from sph_server.recoil_force import RecoilPressure
+from sph_server.recoil import RecoilPressure, surface_state
 from sph_server.scene import scene_from_dict
 from sph_server.simulation import Simulation
 from sph_server.surface_detection import detect_surface
