@@ -18,8 +18,7 @@ Definitions (what is measured, on which data)
 * **Aspect ratio** ``d / r_spot`` — the paper's "aspect ratio of depth to spot radius"
   ([Hu16] §5.1: ≈ 1 at the onset of deep-penetration welding, 2 at 1.5 ms for iron).
 
-Horizontal distance: √((x − x_b)² + (y − y_b)²) in 3D; for a 2D scene extruded in y
-(``surface_reconstruction.extrude_polyline``) pass ``planar=True`` to use |x − x_b| only.
+Horizontal distance: √((x − x_b)² + (y − y_b)²) (a scene with a laser is 3D).
 """
 
 from __future__ import annotations
@@ -39,9 +38,7 @@ class KeyholeMeasures(NamedTuple):
     aspect_ratio: float
 
 
-def _horizontal_distance(p, beam_xy, planar):
-    if planar:
-        return np.abs(p[..., 0] - beam_xy[0])
+def _horizontal_distance(p, beam_xy):
     return np.hypot(p[..., 0] - beam_xy[0], p[..., 1] - beam_xy[1])
 
 
@@ -54,7 +51,7 @@ def _check_common(beam_xy, region_radius):
     return beam_xy
 
 
-def keyhole_depth(points, z0, beam_xy, region_radius, planar=False):
+def keyhole_depth(points, z0, beam_xy, region_radius):
     """Depth below z0 of the deepest surface point near the beam axis.
 
     Parameters
@@ -66,8 +63,6 @@ def keyhole_depth(points, z0, beam_xy, region_radius, planar=False):
     beam_xy : (2,) float64, m
         Beam axis position.
     region_radius : float, m
-    planar : bool
-        Horizontal distance |x − x_b| (2D scene extruded in y).
 
     Returns
     -------
@@ -77,13 +72,13 @@ def keyhole_depth(points, z0, beam_xy, region_radius, planar=False):
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3:
         raise ValueError(f"points must have shape (n, 3), got {p.shape}")
-    near = _horizontal_distance(p, beam_xy, planar) <= region_radius
+    near = _horizontal_distance(p, beam_xy) <= region_radius
     if not near.any():
         return 0.0
     return max(0.0, float(z0 - p[near, 2].min()))
 
 
-def opening_radius(triangles, z_cut, beam_xy, region_radius, planar=False):
+def opening_radius(triangles, z_cut, beam_xy, region_radius):
     """Mean horizontal distance from the axis of the mesh's crossing of the plane z = z_cut.
 
     Parameters
@@ -92,7 +87,6 @@ def opening_radius(triangles, z_cut, beam_xy, region_radius, planar=False):
     z_cut : float, m
     beam_xy : (2,) float64, m
     region_radius : float, m
-    planar : bool
 
     Returns
     -------
@@ -111,13 +105,12 @@ def opening_radius(triangles, z_cut, beam_xy, region_radius, planar=False):
         return 0.0
     s = sp[cross] / (sp[cross] - sq[cross])
     pts = p[cross] + s[:, None] * (q[cross] - p[cross])
-    r = _horizontal_distance(pts, beam_xy, planar)
+    r = _horizontal_distance(pts, beam_xy)
     r = r[r <= region_radius]
     return float(r.mean()) if r.size else 0.0
 
 
-def measure_keyhole(triangles, z0, beam_xy, spot_radius, region_radius, cut_depth,
-                    planar=False):
+def measure_keyhole(triangles, z0, beam_xy, spot_radius, region_radius, cut_depth):
     """Depth, radius at the surface and aspect ratio depth / spot radius of one surface mesh.
 
     Parameters
@@ -128,7 +121,6 @@ def measure_keyhole(triangles, z0, beam_xy, spot_radius, region_radius, cut_dept
     spot_radius : float, m — the beam's spot radius (half the spot diameter).
     region_radius : float, m — horizontal radius around the axis that is measured.
     cut_depth : float, m — the radius is taken at z0 − cut_depth (≥ 0).
-    planar : bool — 2D scene extruded in y.
 
     Returns
     -------
@@ -143,8 +135,8 @@ def measure_keyhole(triangles, z0, beam_xy, spot_radius, region_radius, cut_dept
     t = np.asarray(triangles, dtype=np.float64)
     if t.ndim != 3 or t.shape[1:] != (3, 3):
         raise ValueError(f"triangles must have shape (m, 3, 3), got {t.shape}")
-    depth = keyhole_depth(t.reshape(-1, 3), z0, beam_xy, region_radius, planar)
-    radius = opening_radius(t, z0 - cut_depth, beam_xy, region_radius, planar)
+    depth = keyhole_depth(t.reshape(-1, 3), z0, beam_xy, region_radius)
+    radius = opening_radius(t, z0 - cut_depth, beam_xy, region_radius)
     return KeyholeMeasures(depth, radius, depth / spot_radius)
 
 

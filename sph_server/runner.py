@@ -382,7 +382,8 @@ class CoupledRun:
             hi = np.array([bx + self.roi, by + self.roi, p.x[sel, 2].max() + 2 * sim.h])
             vol = p.m[sel] / p.rho[sel]
             pts, vol, pts_T = self._full_body(p.x[sel], vol, p.T[sel])
-            tri, tri_T = reconstruct_marching_cubes(pts, vol, pts_T, sim.h, sim.dx / 2, lo, hi)
+            tri, tri_T = reconstruct_marching_cubes(pts, vol, pts_T, sim.h, sim.dx / 2, lo, hi,
+                                                    kernel=sim.kernel)
         return np.asarray(tri, dtype=np.float64), np.asarray(tri_T, dtype=np.float64), int(idx.size)
 
     def _full_body(self, x, *values):

@@ -15,8 +15,8 @@
 
         c(x) = Σ_j V_j W(x − x_j, h),   V_j = m_j / ρ_j                       (1)
 
-    (cubic-spline kernel M4, support 2h, Monaghan 1992 normalisation) is sampled on a
-    regular grid of spacing ≈ dx/2 inside a region-of-interest box around the beam, and its
+    (the solver's kernel, ``[solver] kernel`` from ``sph_server.kernels``, support 2h) is
+    sampled on a regular grid of spacing ≈ dx/2 inside a region-of-interest box around the beam, and its
     level set c = 0.5 is extracted by marching cubes (skimage.measure.marching_cubes,
     Lewiner). Inside the material c ≈ 1, outside c = 0, and for a half-space c = ½ exactly
     on its boundary, so the level ½ is the boundary of the particles' volume (dx/2 beyond
@@ -35,14 +35,9 @@
     widened (``heat_sources.deposit(min_reach=...)``), and the Shepard value (2) at a
     surface point is biased towards the interior particles by about |∇T|·dx.
 
-2D scenes (x in the (x, z) plane)
-    ``polyline_sorted_x`` (the paper's method in 2D: surface particles joined in order of x)
-    and ``contours_marching_squares`` (colour function (1) in 2D, skimage find_contours)
-    give polylines; ``extrude_polyline`` turns a polyline into a strip of 2 triangles per
-    segment, extruded over y ∈ [−w/2, w/2], so the 3D ray tracer can trace a 2D scene.
+A scene with a laser is 3D (``sph_server.scene``), so there is no 2D reconstruction.
 
-Reference: [Hu16] §4.3; Monaghan, "Smoothed particle hydrodynamics", ARAA 30 (1992) for
-the M4 kernel; Lewiner et al., J. Graphics Tools 8 (2003) for marching cubes.
+Reference: [Hu16] §4.3; Lewiner et al., J. Graphics Tools 8 (2003) for marching cubes.
 """
 
 from __future__ import annotations
@@ -53,6 +48,8 @@ import numpy as np
 from numba import njit
 from scipy.spatial import Delaunay, cKDTree
 
+from sph_server.kernels import CUBIC_SPLINE, kernel_sigma, kernel_w
+
 __all__ = [
     "METHODS",
     "reconstruct",
@@ -60,9 +57,6 @@ __all__ = [
     "reconstruct_marching_cubes",
     "colour_on_grid",
     "shepard_at_points",
-    "polyline_sorted_x",
-    "contours_marching_squares",
-    "extrude_polyline",
     "cavity_volume_below",
     "mesh_area",
 ]
@@ -70,35 +64,15 @@ __all__ = [
 METHODS = ("delaunay", "marching_cubes")
 
 
-# --------------------------------------------------------------------------- kernel
+@njit(cache=True)
+def _kernel_values(r, h, w_norm, kernel, out):
+    """out[k] = W(r[k], h) [1/m^dim] (``sph_server.kernels.kernel_w``)."""
+    for k in range(r.shape[0]):
+        out[k] = kernel_w(r[k], h, w_norm, kernel)
 
 
 @njit(cache=True)
-def _m4_kernel(r, h, dim):
-    """Cubic spline M4, W(r, h), support 2h; σ = 10/(7π h²) in 2D, 1/(π h³) in 3D [1/m^dim]."""
-    q = r / h
-    if dim == 2:
-        sigma = 10.0 / (7.0 * math.pi * h * h)
-    else:
-        sigma = 1.0 / (math.pi * h * h * h)
-    if q < 1.0:
-        return sigma * (1.0 - 1.5 * q * q + 0.75 * q * q * q)
-    if q < 2.0:
-        t = 2.0 - q
-        return sigma * 0.25 * t * t * t
-    return 0.0
-
-
-def _m4_kernel_np(r, h, dim):
-    """numpy version of :func:`_m4_kernel` for arrays of r."""
-    q = np.asarray(r) / h
-    sigma = 10.0 / (7.0 * np.pi * h * h) if dim == 2 else 1.0 / (np.pi * h ** 3)
-    w = np.where(q < 1.0, 1.0 - 1.5 * q ** 2 + 0.75 * q ** 3, 0.25 * np.clip(2.0 - q, 0, None) ** 3)
-    return sigma * w
-
-
-@njit(cache=True)
-def colour_on_grid(x, volume, h, origin, spacing, grid_shape, out_c):
+def colour_on_grid(x, volume, h, origin, spacing, grid_shape, out_c, kernel=CUBIC_SPLINE):
     """Colour function (1), c = Σ_j V_j W(x − x_j, h), on a regular grid (scatter per particle).
 
     Parameters
@@ -118,8 +92,11 @@ def colour_on_grid(x, volume, h, origin, spacing, grid_shape, out_c):
     out_c : (prod(grid_shape),) float64, output (-)
         Overwritten with c at the nodes origin + index·spacing, C order (last axis fastest).
         Serial: the scatter writes of different particles overlap.
+    kernel : int
+        Kernel code (``sph_server.kernels``; the solver's ``sim.kernel``).
     """
     dim = x.shape[1]
+    w_norm = kernel_sigma(h, dim, kernel)
     out_c[:] = 0.0
     rs = 2.0 * h
     lo = np.zeros(3, dtype=np.int64)
@@ -148,10 +125,10 @@ def colour_on_grid(x, volume, h, origin, spacing, grid_shape, out_c):
                     dc = org[2] + c * spacing - p[2] if dim == 3 else 0.0
                     r = math.sqrt(da * da + db * db + dc * dc)
                     if r < rs:
-                        out_c[(a * shp[1] + b) * shp[2] + c] += volume[j] * _m4_kernel(r, h, dim)
+                        out_c[(a * shp[1] + b) * shp[2] + c] += volume[j] * kernel_w(r, h, w_norm, kernel)
 
 
-def shepard_at_points(points, x, volume, values, h):
+def shepard_at_points(points, x, volume, values, h, kernel=CUBIC_SPLINE):
     """Kernel-weighted (Shepard) interpolation (2) of particle values at points.
 
     Parameters
@@ -161,6 +138,7 @@ def shepard_at_points(points, x, volume, values, h):
     volume : (n,) float64, m^dim
     values : (n,) float64, any unit
     h : float, m
+    kernel : int — kernel code (``sph_server.kernels``).
 
     Returns
     -------
@@ -168,7 +146,10 @@ def shepard_at_points(points, x, volume, values, h):
     """
     tree_x = cKDTree(x)
     pairs = cKDTree(points).sparse_distance_matrix(tree_x, 2.0 * h, output_type="ndarray")
-    w = volume[pairs["j"]] * _m4_kernel_np(pairs["v"], h, x.shape[1])
+    w = np.empty(len(pairs))
+    _kernel_values(np.ascontiguousarray(pairs["v"]), float(h), kernel_sigma(float(h), x.shape[1], kernel),
+                   kernel, w)
+    w *= volume[pairs["j"]]
     num = np.bincount(pairs["i"], weights=w * values[pairs["j"]], minlength=len(points))
     den = np.bincount(pairs["i"], weights=w, minlength=len(points))
     out = np.empty(len(points))
@@ -242,7 +223,7 @@ def _roi(roi_lo, roi_hi, dim):
     return lo, hi
 
 
-def _grid_colour(x, volume, h, spacing, lo, hi):
+def _grid_colour(x, volume, h, spacing, lo, hi, kernel):
     """Colour field on the ROI grid from the particles within 2h of the ROI."""
     near = np.all((x >= lo - 2 * h) & (x <= hi + 2 * h), axis=1)
     shape = tuple(int(s) for s in np.floor((hi - lo) / spacing + 1e-9).astype(np.int64) + 1)
@@ -253,7 +234,7 @@ def _grid_colour(x, volume, h, spacing, lo, hi):
         raise ValueError(f"grid of {shape} nodes is too large; widen spacing or shrink the ROI")
     c = np.empty(int(np.prod(shape)), dtype=np.float64)
     colour_on_grid(np.ascontiguousarray(x[near]), np.ascontiguousarray(volume[near]),
-                   float(h), lo, float(spacing), np.array(shape, dtype=np.int64), c)
+                   float(h), lo, float(spacing), np.array(shape, dtype=np.int64), c, kernel)
     return c.reshape(shape), near
 
 
@@ -267,7 +248,8 @@ def _check_sph_inputs(x, volume, values, h, spacing, dim):
     return x, volume, values
 
 
-def reconstruct_marching_cubes(x, volume, values, h, spacing, roi_lo, roi_hi, level=0.5):
+def reconstruct_marching_cubes(x, volume, values, h, spacing, roi_lo, roi_hi, level=0.5,
+                               kernel=CUBIC_SPLINE):
     """3D surface keeping undercuts: level ``level`` of the colour function (1), in a ROI box.
 
     Parameters
@@ -288,6 +270,8 @@ def reconstruct_marching_cubes(x, volume, values, h, spacing, roi_lo, roi_hi, le
         surface is left open there (the tracer needs no closed mesh).
     level : float
         Iso-level, 0.5 = the particles' volume boundary.
+    kernel : int
+        Kernel code of (1) and (2) (``sph_server.kernels``): the solver's ``sim.kernel``.
 
     Returns
     -------
@@ -300,7 +284,7 @@ def reconstruct_marching_cubes(x, volume, values, h, spacing, roi_lo, roi_hi, le
 
     x, volume, values = _check_sph_inputs(x, volume, values, h, spacing, 3)
     lo, hi = _roi(roi_lo, roi_hi, 3)
-    c, near = _grid_colour(x, volume, h, spacing, lo, hi)
+    c, near = _grid_colour(x, volume, h, spacing, lo, hi, kernel)
     if not (c.min() < level < c.max()):
         return np.zeros((0, 3, 3)), np.zeros(0)
     verts, faces, _, _ = marching_cubes(c, level, spacing=(spacing,) * 3,
@@ -308,7 +292,7 @@ def reconstruct_marching_cubes(x, volume, values, h, spacing, roi_lo, roi_hi, le
     # skimage's 'descent' winding gives normals towards higher c; flip to point outwards
     tri = (verts + lo)[faces[:, [0, 2, 1]]]
     cen = tri.mean(axis=1)
-    tri_values = shepard_at_points(cen, x[near], volume[near], values[near], h)
+    tri_values = shepard_at_points(cen, x[near], volume[near], values[near], h, kernel)
     return tri, tri_values
 
 
@@ -319,99 +303,6 @@ def reconstruct(method, **kwargs):
     if method == "marching_cubes":
         return reconstruct_marching_cubes(**kwargs)
     raise ValueError(f"unknown reconstruction method {method!r}; choose one of {METHODS}")
-
-
-# --------------------------------------------------------------------------- 2D scenes
-
-
-def polyline_sorted_x(points, values):
-    """The paper's method in 2D: surface particles (x, z) joined in order of x.
-
-    Parameters
-    ----------
-    points : (n, 2) float64, m — surface particles in the (x, z) plane.
-    values : (n,) float64
-
-    Returns
-    -------
-    polyline : (n, 2) float64, m
-    seg_values : (n−1,) float64 — mean of the two end values of each segment.
-    """
-    points, values = _check_points_values(points, values, 2)
-    if len(points) < 2:
-        raise ValueError("polyline_sorted_x needs at least 2 surface points")
-    order = np.lexsort((-points[:, 1], points[:, 0]))
-    p, v = points[order], values[order]
-    return p, 0.5 * (v[1:] + v[:-1])
-
-
-def contours_marching_squares(x, volume, values, h, spacing, roi_lo, roi_hi, level=0.5):
-    """2D colour function (1) in a ROI box, level set by marching squares (keeps undercuts).
-
-    Parameters
-    ----------
-    x : (n, 2) float64, m — particles in the (x, z) plane.
-    volume : (n,) float64, m² (per unit depth).
-    values : (n,) float64
-    h, spacing : float, m
-    roi_lo, roi_hi : (2,) float64, m
-
-    Returns
-    -------
-    list of (polyline (k, 2) float64 m, seg_values (k−1,) float64): one per contour piece,
-    values by (2) at segment midpoints.
-    """
-    from skimage.measure import find_contours
-
-    x, volume, values = _check_sph_inputs(x, volume, values, h, spacing, 2)
-    lo, hi = _roi(roi_lo, roi_hi, 2)
-    c, near = _grid_colour(x, volume, h, spacing, lo, hi)
-    out = []
-    if not (c.min() < level < c.max()):
-        return out
-    for contour in find_contours(c, level):
-        poly = lo + contour * spacing
-        if len(poly) < 2:
-            continue
-        mid = 0.5 * (poly[1:] + poly[:-1])
-        out.append((poly, shepard_at_points(mid, x[near], volume[near], values[near], h)))
-    return out
-
-
-def extrude_polyline(polyline, seg_values, width):
-    """Strip of 2 triangles per segment: (x, z) polyline extruded over y ∈ [−w/2, w/2].
-
-    Parameters
-    ----------
-    polyline : (k, 2) float64, m — points in the (x, z) plane.
-    seg_values : (k−1,) float64
-    width : float, m — strip width along y.
-
-    Returns
-    -------
-    triangles : (2(k−1), 3, 3) float64, m
-    tri_values : (2(k−1),) float64
-    """
-    poly = np.asarray(polyline, dtype=np.float64)
-    seg_values = np.asarray(seg_values, dtype=np.float64)
-    if poly.ndim != 2 or poly.shape[1] != 2 or len(poly) < 2:
-        raise ValueError(f"polyline must have shape (k >= 2, 2), got {poly.shape}")
-    if seg_values.shape != (len(poly) - 1,):
-        raise ValueError(f"seg_values must have shape ({len(poly) - 1},)")
-    if not (np.isfinite(width) and width > 0):
-        raise ValueError(f"width must be a positive length in m, got {width}")
-    a, b = poly[:-1], poly[1:]
-    y0 = np.full(len(a), -0.5 * width)
-    y1 = -y0
-
-    def p3(p, y):
-        return np.stack([p[:, 0], y, p[:, 1]], axis=1)
-
-    t1 = np.stack([p3(a, y0), p3(b, y0), p3(b, y1)], axis=1)
-    t2 = np.stack([p3(a, y0), p3(b, y1), p3(a, y1)], axis=1)
-    tri = np.empty((2 * len(a), 3, 3))
-    tri[0::2], tri[1::2] = t1, t2
-    return tri, np.repeat(seg_values, 2)
 
 
 # --------------------------------------------------------------------------- measures

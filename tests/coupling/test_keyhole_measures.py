@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sph_server.keyhole_measures import keyhole_depth, measure_keyhole, opening_radius
-from sph_server.surface_reconstruction import extrude_polyline, reconstruct_marching_cubes
+from sph_server.surface_reconstruction import reconstruct_marching_cubes
 
 from .particle_sets import lattice
 
@@ -82,15 +82,6 @@ def test_undercut_keyhole_mouth_not_bulb():
     assert m.depth_m == pytest.approx(21 * dx, abs=0.5 * dx)
     assert m.radius_m == pytest.approx(4 * dx, abs=0.4 * dx)
     assert m.aspect_ratio == pytest.approx(21 / 6, abs=0.1)
-
-
-def test_planar_2d_strip():
-    u = np.linspace(-0.5e-3, 0.5e-3, 401) + BEAM[0]
-    z = np.where(np.abs(u - BEAM[0]) < R, Z0 - D * (1 - ((u - BEAM[0]) / R) ** 2), Z0)
-    tri, _ = extrude_polyline(np.stack([u, z], axis=1), np.zeros(400), width=0.3e-3)
-    m = measure_keyhole(tri, Z0, BEAM, 0.15e-3, 0.4e-3, 0.1e-3, planar=True)
-    assert m.depth_m == pytest.approx(D, rel=1e-12)
-    assert m.radius_m == pytest.approx(R * math.sqrt(1 - 0.1e-3 / D), rel=0.005)
 
 
 def test_bad_input():

@@ -10,11 +10,10 @@ import numpy as np
 import pytest
 
 from sph_server.surface_detection import detect_surface
-from sph_server.surface_reconstruction import (cavity_volume_below, colour_on_grid,
-                                               contours_marching_squares, extrude_polyline,
-                                               mesh_area, polyline_sorted_x, reconstruct,
-                                               reconstruct_delaunay,
-                                               reconstruct_marching_cubes)
+from sph_server.kernels import CUBIC_SPLINE, WENDLAND_C2, kernel_sigma, kernel_w
+from sph_server.surface_reconstruction import (cavity_volume_below, colour_on_grid, mesh_area,
+                                               reconstruct, reconstruct_delaunay,
+                                               reconstruct_marching_cubes, shepard_at_points)
 
 from .particle_sets import csr_neighbours, lattice
 
@@ -173,35 +172,27 @@ def test_colour_kernel_partition_of_unity_and_py_func(dim):
     np.testing.assert_allclose(c, c2, rtol=1e-12)
 
 
-def parab2d_in(p, r=14 * DX, d=10 * DX):
-    return p[:, 1] < np.where(np.abs(p[:, 0] - CX) < r, H - d * (1 - ((p[:, 0] - CX) / r) ** 2), H)
-
-
-def test_2d_polyline_methods_and_extrusion():
-    """2D parabolic crater z = H - D (1 - x^2/R^2): cavity area 4RD/3, both 2D methods."""
-    x = lattice([0, 0], [L, H], DX)
-    x = x[parab2d_in(x)]
-    exact_cavity = 4 * 14 * DX * 10 * DX / 3
-    width = 3 * DX
-    lo, hi = np.array([4 * DX, 2 * DX]), np.array([L - 4 * DX, H + 3 * DX])
-
-    pieces = contours_marching_squares(x, np.full(len(x), DX ** 2), x[:, 0], 1.2 * DX,
-                                       DX / 2, lo, hi)
-    assert len(pieces) == 1
-    poly, seg_val = pieces[0]
-    tri, tv = extrude_polyline(poly, seg_val, width)
-    assert tri.shape == (2 * (len(poly) - 1), 3, 3)
-    length = np.sum(np.linalg.norm(np.diff(poly, axis=0), axis=1))
-    assert mesh_area(tri) == pytest.approx(length * width, rel=1e-12)
-    assert cavity_volume_below(tri, H) / width == pytest.approx(exact_cavity, rel=0.02)
-    np.testing.assert_allclose(tv, tri.mean(axis=1)[:, 0], atol=0.5 * DX)  # value = x
-
-    s, idx = csr_neighbours(x, 2 * DX)
-    cand = np.all((x > lo) & (x < hi), axis=1)
-    surf, _ = detect_surface(x, s, idx, 2 * DX, math.radians(60), cand)
-    poly, seg_val = polyline_sorted_x(x[surf], x[surf, 0])
-    tri, _ = extrude_polyline(poly, seg_val, width)
-    assert cavity_volume_below(tri, H - DX / 2) / width == pytest.approx(exact_cavity, rel=0.03)
+@pytest.mark.parametrize("kernel", [CUBIC_SPLINE, WENDLAND_C2], ids=["cubic_spline", "wendland_c2"])
+def test_colour_and_shepard_use_the_solvers_kernel(kernel):
+    """The colour function (1) and the Shepard values (2) are sums of the solver's kernel
+    (sph_server.kernels, ``sim.kernel``), checked against the sum written out per node."""
+    rng = np.random.default_rng(3)
+    x = rng.uniform(0.0, 6 * DX, size=(200, 3))
+    vol = rng.uniform(0.5, 1.5, size=200) * DX ** 3
+    h = 1.3 * DX
+    origin = np.full(3, 2 * DX)
+    shape = np.array([3, 4, 5], dtype=np.int64)
+    c = np.empty(int(np.prod(shape)))
+    colour_on_grid(x, vol, h, origin, DX / 2, shape, c, kernel)
+    nodes = origin + DX / 2 * np.stack(np.meshgrid(*[np.arange(k) for k in shape], indexing="ij"),
+                                       axis=-1).reshape(-1, 3)
+    w_norm = kernel_sigma(h, 3, kernel)
+    W = np.array([[kernel_w(r, h, w_norm, kernel) for r in row]
+                  for row in np.linalg.norm(nodes[:, None, :] - x[None, :, :], axis=2)])
+    np.testing.assert_allclose(c, W @ vol, rtol=1e-12, atol=1e-15)
+    values = rng.uniform(300.0, 3000.0, size=200)
+    T = shepard_at_points(nodes, x, vol, values, h, kernel)
+    np.testing.assert_allclose(T, (W * vol) @ values / (W @ vol), rtol=1e-12)
 
 
 def test_empty_and_bad_input():
