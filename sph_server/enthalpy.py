@@ -14,12 +14,16 @@ five ranges (``docs/internals.md``)::
 
 ``h_ev0`` is exactly the bracket of paper eq. 4: c_s T_m + H_f + c_l (T_e − T_l).
 
+The formulas write the specific enthalpy ``h`` as the paper does; in code it is ``enthalpy``
+(``h`` alone is the smoothing length). The particle field, checkpoint array and frame field
+keep the name ``h`` (a contract).
+
 Use from a step (numba)::
 
     params = thermo_params(material)               # once, (N_THERMO,) float64
-    temperatures_from_enthalpy(h, params, T)       # T[:] = T(h[:]) after the enthalpy update
+    temperatures_from_enthalpy(p.h, params, T)     # T[:] = T(h[:]) after the enthalpy update
     k_i = conductivity(T[i], params)               # inside a conduction kernel
-    k_i = conductivity_from_enthalpy(h[i], params) # same, but resolves the melting plateau
+    k_i = conductivity_from_enthalpy(p.h[i], params)  # same, but resolves the melting plateau
 
 For several materials stack rows: ``thermo_params_table([mat0, mat1])`` (n_mat, N_THERMO) and
 index it by the particle's ``material`` field.
@@ -45,7 +49,7 @@ __all__ = [
     "thermo_params", "thermo_params_table", "h_solidus", "h_liquidus", "h_evap_start",
     "h_evap_end", "temperature_from_enthalpy", "temperatures_from_enthalpy",
     "enthalpy_from_temperature", "liquid_fraction", "conductivity",
-    "conductivity_from_enthalpy", "heat_capacity", "phase_from_enthalpy", "enthalpy_range",
+    "conductivity_from_enthalpy", "heat_capacity", "enthalpy_range",
 ]
 
 C_S, C_L, T_SOL, T_LIQ, T_VAP, H_F, H_V = 0, 1, 2, 3, 4, 5, 6
@@ -116,51 +120,52 @@ def h_evap_end(params):
 
 
 @njit(cache=True)
-def enthalpy_range(h, params):
+def enthalpy_range(enthalpy, params):
     """Range of Fig. 1 that h [J/kg] lies in: SOLID, MELTING, LIQUID, EVAPORATING, EVAPORATED.
 
     Boundaries belong to the latent ranges: h = h_sol and h = h_liq are MELTING, h = h_ev0
     and h = h_ev1 are EVAPORATING.
     """
-    if h < params[H_SOL]:
+    if enthalpy < params[H_SOL]:
         return SOLID
-    if h <= params[H_LIQ]:
+    if enthalpy <= params[H_LIQ]:
         return MELTING
-    if h < params[H_EV0]:
+    if enthalpy < params[H_EV0]:
         return LIQUID
-    if h <= params[H_EV1]:
+    if enthalpy <= params[H_EV1]:
         return EVAPORATING
     return EVAPORATED
 
 
 @njit(cache=True)
-def temperature_from_enthalpy(h, params):
+def temperature_from_enthalpy(enthalpy, params):
     """Temperature T [K] of specific enthalpy h [J/kg] (paper Fig. 1; formulas in the module docstring).
 
     Continuous and non-decreasing in h. Negative h gives negative T = h/c_s (an upstream bug
     shows as such, it is not hidden); h beyond the end of evaporation gives T_v.
     """
-    if h < params[H_SOL]:
-        return h / params[C_S]
-    if h <= params[H_LIQ]:
-        return params[T_SOL] + (h - params[H_SOL]) / params[H_F] * (params[T_LIQ] - params[T_SOL])
-    if h < params[H_EV0]:
-        return params[T_LIQ] + (h - params[H_LIQ]) / params[C_L]
+    if enthalpy < params[H_SOL]:
+        return enthalpy / params[C_S]
+    if enthalpy <= params[H_LIQ]:
+        return (params[T_SOL]
+                + (enthalpy - params[H_SOL]) / params[H_F] * (params[T_LIQ] - params[T_SOL]))
+    if enthalpy < params[H_EV0]:
+        return params[T_LIQ] + (enthalpy - params[H_LIQ]) / params[C_L]
     return params[T_VAP]
 
 
 @njit(cache=True)
-def temperatures_from_enthalpy(h, params, out):
+def temperatures_from_enthalpy(enthalpy, params, out):
     """Array form of :func:`temperature_from_enthalpy`.
 
     Parameters
     ----------
-    h : (n,) float64, J/kg
+    enthalpy : (n,) float64, J/kg
     params : (N_THERMO,) float64
     out : (n,) float64, K — written.
     """
-    for i in range(h.shape[0]):
-        out[i] = temperature_from_enthalpy(h[i], params)
+    for i in range(enthalpy.shape[0]):
+        out[i] = temperature_from_enthalpy(enthalpy[i], params)
 
 
 @njit(cache=True)
@@ -183,9 +188,9 @@ def enthalpy_from_temperature(T, params):
 
 
 @njit(cache=True)
-def liquid_fraction(h, params):
+def liquid_fraction(enthalpy, params):
     """Liquid mass fraction in [0, 1]: (h − h_sol)/H_f clipped (1 from h_liq on)."""
-    f = (h - params[H_SOL]) / params[H_F]
+    f = (enthalpy - params[H_SOL]) / params[H_F]
     if f < 0.0:
         return 0.0
     if f > 1.0:
@@ -232,13 +237,13 @@ def conductivity(T, params):
 
 
 @njit(cache=True)
-def conductivity_from_enthalpy(h, params):
+def conductivity_from_enthalpy(enthalpy, params):
     """k [W/(m K)] at enthalpy h [J/kg]: in the melting range the mass-fraction blend
     (1 − f) k_s(T_sol) + f k_l(T_liq) with f = :func:`liquid_fraction`; elsewhere
     :func:`conductivity` at T(h). Resolves a melting plateau."""
-    if h < params[H_SOL] or h > params[H_LIQ]:
-        return conductivity(temperature_from_enthalpy(h, params), params)
-    f = liquid_fraction(h, params)
+    if enthalpy < params[H_SOL] or enthalpy > params[H_LIQ]:
+        return conductivity(temperature_from_enthalpy(enthalpy, params), params)
+    f = liquid_fraction(enthalpy, params)
     return (1.0 - f) * _k_solid(params[T_SOL], params) + f * _k_liquid(params[T_LIQ], params)
 
 
@@ -257,13 +262,3 @@ def heat_capacity(T, params):
         w = (T - T_sol) / (T_liq - T_sol)
         return (1.0 - w) * params[C_S] + w * params[C_L]
     return params[C_L]
-
-
-@njit(cache=True)
-def phase_from_enthalpy(h, params):
-    """Phase implied by h alone: 1 (fluid) once melting is complete (h > h_liq), else 0.
-
-    Hysteresis is the caller's (``sph_server.phase_change``): a particle in the melting range
-    keeps its previous phase; a fluid particle becomes solid only below h_sol.
-    """
-    return 1 if h > params[H_LIQ] else 0

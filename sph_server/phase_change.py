@@ -50,8 +50,8 @@ _NO_GHOSTS = np.zeros(0, dtype=np.int64)
 
 
 @njit(cache=True)
-def evaporate_mass(h, m, rho, volume0, v, q_source, dh, kind, heat_bc, moving, material, params,
-                   x, nbr_start, nbr_idx, merged, ghost_src):
+def evaporate_mass(enthalpy, m, rho, volume0, v, q_source, dh, kind, heat_bc, moving, material,
+                   params, x, nbr_start, nbr_idx, merged, ghost_src):
     """Vapour leaves the melt as it forms: the Chen–Wang mass flux, with its latent heat.
 
     Paper eq. 2 is the momentum flux of a vapour mass flux ṁ = Q_s/(A H_v) (Chen & Wang
@@ -79,7 +79,7 @@ def evaporate_mass(h, m, rho, volume0, v, q_source, dh, kind, heat_bc, moving, m
 
     Parameters
     ----------
-    h : (n,) float64, J/kg — written. m : (n,) float64, kg — written.
+    enthalpy : (n,) float64, J/kg — written. m : (n,) float64, kg — written.
     rho : (n,) float64, kg/m³. volume0 : (n,) float64, m³ — initial volume dx^dim.
     v : (n, dim) float64, m/s — written (merges). q_source : (n,) float64, W/kg — written.
     dh : (n,) float64, W/kg — the simulation's stored rate (``sim.dh``), written.
@@ -98,7 +98,7 @@ def evaporate_mass(h, m, rho, volume0, v, q_source, dh, kind, heat_bc, moving, m
     energy_vapour : float, J — Σ Δm h_ev1.
     n_merged : int
     """
-    n = h.shape[0]
+    n = enthalpy.shape[0]
     dim = x.shape[1]
     m_vap = 0.0
     e_vap = 0.0
@@ -107,10 +107,10 @@ def evaporate_mass(h, m, rho, volume0, v, q_source, dh, kind, heat_bc, moving, m
         if kind[i] == KIND_WALL or heat_bc[i] != HEAT_FREE:
             continue
         p = params[material[i]]
-        hi = h[i]
-        if not (p[H_EV0] < hi <= p[H_EV1]):
+        enthalpy_i = enthalpy[i]
+        if not (p[H_EV0] < enthalpy_i <= p[H_EV1]):
             continue
-        dm = m[i] * (hi - p[H_EV0]) / p[H_V]
+        dm = m[i] * (enthalpy_i - p[H_EV0]) / p[H_V]
         m_new = m[i] - dm
         if m_new <= 0.0:
             continue  # all of it: apply_phase_change deletes the whole particle
@@ -121,10 +121,11 @@ def evaporate_mass(h, m, rho, volume0, v, q_source, dh, kind, heat_bc, moving, m
         if dh.shape[0] == n:
             dh[i] *= f
         m[i] = m_new
-        h[i] = p[H_EV0]
+        enthalpy[i] = p[H_EV0]
     n_merged = 0
     for i in range(n):
-        if kind[i] == KIND_WALL or heat_bc[i] != HEAT_FREE or m[i] >= MIN_VOLUME_FRACTION * rho[i] * volume0[i]:
+        if (kind[i] == KIND_WALL or heat_bc[i] != HEAT_FREE
+                or m[i] >= MIN_VOLUME_FRACTION * rho[i] * volume0[i]):
             continue
         best = -1
         best_r2 = math.inf
@@ -137,7 +138,7 @@ def evaporate_mass(h, m, rho, volume0, v, q_source, dh, kind, heat_bc, moving, m
                 continue
             if (kind[j] == KIND_WALL or heat_bc[j] != HEAT_FREE or merged[j]
                     or m[j] < MIN_VOLUME_FRACTION * rho[j] * volume0[j]
-                    or h[j] > params[material[j], H_EV1]):
+                    or enthalpy[j] > params[material[j], H_EV1]):
                 continue
             r2 = distance2(x, i, x, xj)
             if r2 < best_r2:
@@ -147,7 +148,7 @@ def evaporate_mass(h, m, rho, volume0, v, q_source, dh, kind, heat_bc, moving, m
             continue
         j = best
         mj = m[j] + m[i]
-        h[j] = (m[j] * h[j] + m[i] * h[i]) / mj
+        enthalpy[j] = (m[j] * enthalpy[j] + m[i] * enthalpy[i]) / mj
         q_source[j] *= m[j] / mj  # j keeps its power; i's goes with i (redeposited)
         if dh.shape[0] == n:
             dh[j] *= m[j] / mj
@@ -161,12 +162,12 @@ def evaporate_mass(h, m, rho, volume0, v, q_source, dh, kind, heat_bc, moving, m
 
 
 @njit(cache=True)
-def apply_phase_change(h, m, kind, material, params, T, phase, n_transitions, evaporated):
+def apply_phase_change(enthalpy, m, kind, material, params, T, phase, n_transitions, evaporated):
     """Update T, phase and transition counts from h; mark evaporated particles.
 
     Parameters
     ----------
-    h : (n,) float64, J/kg — specific enthalpy (read only).
+    enthalpy : (n,) float64, J/kg — specific enthalpy (read only).
     m : (n,) float64, kg — mass.
     kind : (n,) int8 — 0 fluid-capable, 2 wall.
     material : (n,) int8 — row of ``params``.
@@ -185,27 +186,27 @@ def apply_phase_change(h, m, kind, material, params, T, phase, n_transitions, ev
     n_ev = 0
     m_ev = 0.0
     e_ev = 0.0
-    for i in range(h.shape[0]):
+    for i in range(enthalpy.shape[0]):
         p = params[material[i]]
-        hi = h[i]
-        T[i] = temperature_from_enthalpy(hi, p)
+        enthalpy_i = enthalpy[i]
+        T[i] = temperature_from_enthalpy(enthalpy_i, p)
         evaporated[i] = False
         if kind[i] == KIND_WALL:
             continue
         if phase[i] == 0:
-            if hi > p[H_LIQ]:
+            if enthalpy_i > p[H_LIQ]:
                 phase[i] = 1
                 if n_transitions[i] < _I2_MAX:
                     n_transitions[i] += 1
-        elif hi < p[H_SOL]:
+        elif enthalpy_i < p[H_SOL]:
             phase[i] = 0
             if n_transitions[i] < _I2_MAX:
                 n_transitions[i] += 1
-        if hi > p[H_EV1]:
+        if enthalpy_i > p[H_EV1]:
             evaporated[i] = True
             n_ev += 1
             m_ev += m[i]
-            e_ev += m[i] * hi
+            e_ev += m[i] * enthalpy_i
     return n_ev, m_ev, e_ev
 
 
@@ -295,14 +296,14 @@ def _max_rate_ratio(dh, material, scale):
 
 
 @njit(cache=True)
-def _max_rate_ratio_mass_flux(dh, h, m, rho, volume0, material, scale, h_ev0, H_v):
+def _max_rate_ratio_mass_flux(dh, enthalpy, m, rho, volume0, material, scale, h_ev0, H_v):
     """As :func:`_max_rate_ratio`, but a particle heated on the evaporation plateau
     (h ≥ h_ev0, dh > 0) counts by the vapour mass it loses per step, in units of its
     initial mass: dh Δt (m/ρ)/(V0 H_v)."""
     worst = 0.0
     for i in range(dh.shape[0]):
         k = material[i]
-        if dh[i] > 0.0 and h[i] >= h_ev0[k]:
+        if dh[i] > 0.0 and enthalpy[i] >= h_ev0[k]:
             r = dh[i] * m[i] / (rho[i] * volume0[i] * H_v[k])
         else:
             r = abs(dh[i]) / scale[k]

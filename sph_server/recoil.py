@@ -287,15 +287,15 @@ def surface_state(q_s, area, mat, p_ambient):
 
 
 @njit(cache=True)
-def evaporation_power_one(h, m, dt, h_ev0, H_v):
+def evaporation_power_one(enthalpy, m, dt, h_ev0, H_v):
     """Q_s of paper eq. 4 for one particle: clip(h − h_ev0, 0, H_v) m / Δt [W].
 
-    h : J/kg; m : kg; dt : s; h_ev0, H_v : J/kg (``sph_server.enthalpy``). The excess over
+    enthalpy : J/kg; m : kg; dt : s; h_ev0, H_v : J/kg (``sph_server.enthalpy``). The excess over
     h_ev0 is clipped at H_v (beyond it the particle is deleted; the rest is not evaporation).
     Stiffness: Q_s ∝ m/Δt for a given excess enthalpy, so halving Δt doubles Q_s and the
     recoil pressure follows (docs/recoil_dt_study.md).
     """
-    e = h - h_ev0
+    e = enthalpy - h_ev0
     if e < 0.0:
         e = 0.0
     elif e > H_v:
@@ -304,26 +304,26 @@ def evaporation_power_one(h, m, dt, h_ev0, H_v):
 
 
 @njit(cache=True)
-def evaporation_power_kernel(h, m, dt, params, out):
+def evaporation_power_kernel(enthalpy, m, dt, params, out):
     """:func:`evaporation_power_one` per particle.
 
-    h : (n,) float64, J/kg; m : (n,) float64, kg; dt : float, s;
+    enthalpy : (n,) float64, J/kg; m : (n,) float64, kg; dt : float, s;
     params : (N_THERMO,) float64 — ``sph_server.enthalpy.thermo_params``; out : (n,) float64,
     W — written.
     """
-    for i in range(h.shape[0]):
-        out[i] = evaporation_power_one(h[i], m[i], dt, params[H_EV0], params[H_V])
+    for i in range(enthalpy.shape[0]):
+        out[i] = evaporation_power_one(enthalpy[i], m[i], dt, params[H_EV0], params[H_V])
 
 
-def evaporation_power(h, m, dt, params, out=None):
+def evaporation_power(enthalpy, m, dt, params, out=None):
     """Eq. 4 (see :func:`evaporation_power_kernel`); returns out, (n,) float64 W."""
-    h = np.ascontiguousarray(h, dtype=np.float64)
+    enthalpy = np.ascontiguousarray(enthalpy, dtype=np.float64)
     m = np.ascontiguousarray(m, dtype=np.float64)
     if not (np.isfinite(dt) and dt > 0.0):
         raise ValueError(f"evaporation_power: dt must be finite and > 0 s, got {dt!r}")
     if out is None:
-        out = np.empty_like(h)
-    evaporation_power_kernel(h, m, float(dt), params, out)
+        out = np.empty_like(enthalpy)
+    evaporation_power_kernel(enthalpy, m, float(dt), params, out)
     return out
 
 
@@ -334,14 +334,14 @@ FACING_COS = 0.5
 
 
 @njit(cache=True)
-def _candidates(h, dh, phase, mobile, material, thermo, mode_increment, out):
+def _candidates(enthalpy, dh, phase, mobile, material, thermo, mode_increment, out):
     """out[i] = mobile liquid particle on the evaporation plateau that evaporates now."""
     n = 0
-    for i in range(h.shape[0]):
+    for i in range(enthalpy.shape[0]):
         p = thermo[material[i]]
-        ok = mobile[i] != 0 and phase[i] == 1 and p[H_EV0] <= h[i] < p[H_EV0] + p[H_V]
+        ok = mobile[i] != 0 and phase[i] == 1 and p[H_EV0] <= enthalpy[i] < p[H_EV0] + p[H_V]
         if ok:
-            ok = dh[i] > 0.0 if mode_increment else h[i] > p[H_EV0]
+            ok = dh[i] > 0.0 if mode_increment else enthalpy[i] > p[H_EV0]
         out[i] = ok
         if ok:
             n += 1
@@ -375,8 +375,8 @@ def _mark_reach_radius(cand_idx, sel, x, radius, out):
 
 
 @njit(cache=True)
-def _sources(idx, is_surface, normal, h, dh, m, material, thermo, recoil, area, dt, mode_increment,
-             q_out, F_out, T_out, p_out):
+def _sources(idx, is_surface, normal, enthalpy, dh, m, material, thermo, recoil, area, dt,
+             mode_increment, q_out, F_out, T_out, p_out):
     """Eq. 4 (or its rate form) → eqs. 5, 2 for the candidate particles idx.
 
     q_out[k] (W), F_out[k] = p_s A (N); 0 where idx[k] is not on the surface or has no
@@ -396,7 +396,7 @@ def _sources(idx, is_surface, normal, h, dh, m, material, thermo, recoil, area, 
         if mode_increment:
             q = m[i] * max(dh[i], 0.0)
         else:
-            q = evaporation_power_one(h[i], m[i], dt, thermo[mat, H_EV0], thermo[mat, H_V])
+            q = evaporation_power_one(enthalpy[i], m[i], dt, thermo[mat, H_EV0], thermo[mat, H_V])
         if q <= 0.0:
             continue
         T_s, p_s, ok = surface_state_one(q, area, recoil[mat])

@@ -237,10 +237,9 @@ class CoupledRun:
             self.phase.evaporated_mass, self.phase.evaporated_energy, self.phase.evaporated_count = evap[:3]
         self.recoil = None
         if scene.physics.recoil:
-            from sph_server.enthalpy import thermo_params_table
             from sph_server.recoil import RecoilPressure
 
-            self.recoil = RecoilPressure(sim.materials, thermo_params_table(sim.materials),
+            self.recoil = RecoilPressure(sim.materials, sim.params_table,
                                          scene.physics.ambient_pressure,
                                          math.radians(self.cfg.cone_angle_deg), scene.physics.recoil_mode,
                                          area=scene.physics.recoil_area,

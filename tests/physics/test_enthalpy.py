@@ -86,7 +86,7 @@ def test_temperature_is_continuous_and_non_decreasing(mat):
     assert np.array_equal(T[idx], [en.temperature_from_enthalpy(x, p) for x in h[idx]])
 
 
-def test_enthalpy_ranges_and_phase(mat):
+def test_enthalpy_ranges(mat):
     p = en.thermo_params(mat)
     r = en.enthalpy_range
     assert r(en.h_solidus(p) * 0.99, p) == en.SOLID
@@ -94,8 +94,6 @@ def test_enthalpy_ranges_and_phase(mat):
     assert r(en.h_liquidus(p) + 1.0, p) == en.LIQUID
     assert r(en.h_evap_start(p), p) == en.EVAPORATING and r(en.h_evap_end(p), p) == en.EVAPORATING
     assert r(en.h_evap_end(p) + 1.0, p) == en.EVAPORATED
-    assert en.phase_from_enthalpy(en.h_liquidus(p), p) == 0
-    assert en.phase_from_enthalpy(en.h_liquidus(p) + 1.0, p) == 1
 
 
 def test_conductivity_and_heat_capacity():
