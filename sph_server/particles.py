@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 # kind codes (docs/internals.md)
-KIND_FLUID = 0  # solid or melt: the phase decides
+KIND_MATTER = 0  # the plate's matter, solid or melt: the phase decides
 KIND_WALL = 2  # fixed, never melts
 
 # phase codes
@@ -37,7 +37,7 @@ FIELDS = {
     "h": ((), np.float64, "J/kg", "specific enthalpy (the thermal state)"),
     "T": ((), np.float64, "K", "temperature, from h through sph_server.enthalpy"),
     "phase": ((), np.int8, "-", "0 solid, 1 liquid"),
-    "kind": ((), np.int8, "-", "0 fluid-capable (phase decides), 2 wall"),
+    "kind": ((), np.int8, "-", "0 matter (solid or melt: the phase decides), 2 wall"),
     "material": ((), np.int8, "-", "index into the scene's material list"),
     "n_transitions": ((), np.int16, "-", "number of phase transitions so far"),
     "q_source": ((), np.float64, "W/kg", "external heat source (laser)"),

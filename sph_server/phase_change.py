@@ -169,7 +169,7 @@ def apply_phase_change(enthalpy, m, kind, material, params, T, phase, n_transiti
     ----------
     enthalpy : (n,) float64, J/kg — specific enthalpy (read only).
     m : (n,) float64, kg — mass.
-    kind : (n,) int8 — 0 fluid-capable, 2 wall.
+    kind : (n,) int8 — KIND_MATTER (0) or KIND_WALL (2).
     material : (n,) int8 — row of ``params``.
     params : (n_mat, N_THERMO) float64 — ``sph_server.enthalpy.thermo_params_table``.
     T : (n,) float64, K — written: T(h).

@@ -212,7 +212,7 @@ class SolverConfig:
         ``stability.solid_substeps`` (max, mean).
     """
 
-    dx: float = 0.0
+    dx: float | None = None
     h_over_dx: float = 1.3
     kernel: str = "wendland_c2"
     cfl: float = 0.25
@@ -229,8 +229,10 @@ class SolverConfig:
     solid_substeps: int | str = 1
 
     def validate(self, err):
+        if self.dx is None:
+            err("dx", "is required (the particle spacing, m)")
         if not self.dx > 0:
-            err("dx", f"is required and must be > 0, got {self.dx}")
+            err("dx", f"must be > 0 m, got {self.dx}")
         if not 0.5 <= self.h_over_dx <= 4.0:
             err("h_over_dx", f"must be in [0.5, 4], got {self.h_over_dx}")
         if self.kernel not in KERNEL_CODES:
@@ -354,8 +356,8 @@ class LaserConfig:
     reflection : "specular" (default) or "lambert". sampling : "random" (default) or "sobol".
     """
 
-    power_W: float = -1.0
-    spot_diameter_m: float = 0.0
+    power_W: float | None = None
+    spot_diameter_m: float | None = None
     profile: str = "gaussian"
     position: tuple[float, ...] | None = None
     velocity: tuple[float, ...] | None = None
@@ -372,10 +374,13 @@ class LaserConfig:
     sampling: str = "random"
 
     def validate(self, err):
+        for key in ("power_W", "spot_diameter_m"):
+            if getattr(self, key) is None:
+                err(key, "is required")
         if not (self.power_W >= 0 and math.isfinite(self.power_W)):
-            err("power_W", f"is required and must be >= 0 W, got {self.power_W}")
+            err("power_W", f"must be >= 0 W, got {self.power_W}")
         if not (self.spot_diameter_m > 0 and math.isfinite(self.spot_diameter_m)):
-            err("spot_diameter_m", f"is required and must be > 0 m, got {self.spot_diameter_m}")
+            err("spot_diameter_m", f"must be > 0 m, got {self.spot_diameter_m}")
         if self.profile not in ("gaussian", "tophat"):
             err("profile", f"must be 'gaussian' or 'tophat', got {self.profile!r}")
         for key in ("position", "velocity"):

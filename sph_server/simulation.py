@@ -366,7 +366,7 @@ class Simulation:
         self._wall_rows = None  # follows the mobile mask and the neighbour list
         self._geometry_valid = False
         if self.fluid_on:
-            np.logical_and(p.kind == P.KIND_FLUID, p.phase == P.PHASE_LIQUID, out=self.mobile.view(bool))
+            np.logical_and(p.kind == P.KIND_MATTER, p.phase == P.PHASE_LIQUID, out=self.mobile.view(bool))
         else:
             self.mobile[:] = 0
         if self.has_thermal:
@@ -1013,13 +1013,13 @@ def _particles_from_scene(scene, materials, params_table):
                                              gamma, fl.background_pressure) for d in depth])
             else:
                 rho = np.full(x.shape[0], rho_b)
-            kind, phase = P.KIND_FLUID, P.PHASE_LIQUID
+            kind, phase = P.KIND_MATTER, P.PHASE_LIQUID
         elif box.kind == "solid":
             if box.density is None and mat is None:
                 raise ValueError(f"{scene.path}: box[{ib}].density is required for a solid "
                                  "box when no material is given")
             rho = np.full(x.shape[0], box.density if box.density is not None else mat.rho_s)
-            kind, phase = P.KIND_FLUID, P.PHASE_SOLID
+            kind, phase = P.KIND_MATTER, P.PHASE_SOLID
         else:
             rho_w = box.density if box.density is not None else (
                 rho0 if scene.physics.fluid or mat is None else mat.rho_s)

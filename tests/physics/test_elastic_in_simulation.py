@@ -203,7 +203,7 @@ def test_hot_spot_melts_into_fluid():
     sim = Simulation.from_scene(sc)
     p = sim.particles
     prm = thermo_params(IRON)
-    hot = (np.abs(p.x[:, 0] - 6 * DX) < 2 * DX) & (p.x[:, 1] > 4 * DX) & (p.kind == P.KIND_FLUID)
+    hot = (np.abs(p.x[:, 0] - 6 * DX) < 2 * DX) & (p.x[:, 1] > 4 * DX) & (p.kind == P.KIND_MATTER)
     ids = np.zeros(p.n, dtype=np.int64)
     ids[:] = np.arange(p.n)
     sim.add_permute_listener(lambda order: ids.__setitem__(slice(None), ids[order]))
@@ -230,7 +230,7 @@ def test_hot_spot_melts_into_fluid():
     assert np.max(np.abs(sim.S[solid])) > 0.0  # the cold solid carries stress
     for arr in (p.x, p.v, p.rho, p.p, p.h, sim.S):
         assert np.all(np.isfinite(arr))
-    assert p.x[p.kind == P.KIND_FLUID, 1].min() > -0.5 * DX
+    assert p.x[p.kind == P.KIND_MATTER, 1].min() > -0.5 * DX
 
 
 def test_resume_with_stress_is_bit_for_bit():
@@ -283,10 +283,10 @@ def test_rigid_default_keeps_solids_fixed():
     assert sc.physics.solid == "rigid"
     sim = Simulation.from_scene(sc)
     p = sim.particles
-    solid = (p.kind == P.KIND_FLUID) & (p.phase == P.PHASE_SOLID)
+    solid = (p.kind == P.KIND_MATTER) & (p.phase == P.PHASE_SOLID)
     xs = np.sort(p.x[solid], axis=0)
     sim.advance_to(1.5 * DX / 3.0)
-    solid = (p.kind == P.KIND_FLUID) & (p.phase == P.PHASE_SOLID)
+    solid = (p.kind == P.KIND_MATTER) & (p.phase == P.PHASE_SOLID)
     assert np.array_equal(np.sort(p.x[solid], axis=0), xs)
     assert sim.moving is sim.mobile and sim.S.size == 0 and "solid_S" not in sim.state()
     assert "elastic" not in sim.time_step_limits()

@@ -66,7 +66,7 @@ def drop_simulation(x, dx, nu, c0=10.0, v=None):
                box=[dict(kind="fluid", lower=[-R, -R], upper=[R, R])])
     sim = Simulation.from_scene(scene_from_dict(doc))
     sim.delete_particles(np.ones(sim.particles.n, dtype=bool))
-    sim.add_particles(x, m=RHO * dx * dx, rho=RHO, kind=P.KIND_FLUID,
+    sim.add_particles(x, m=RHO * dx * dx, rho=RHO, kind=P.KIND_MATTER,
                       phase=P.PHASE_LIQUID, T=300.0, volume0=dx * dx,
                       v=0.0 if v is None else v)
     # the core evaluates the first rates before it rebuilds the neighbour list after

@@ -1,5 +1,6 @@
 """Strict scene loading: unknown keys and impossible values name the key and the file."""
 
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -82,6 +83,22 @@ def test_missing_requirements(tmp_path):
         S.load_scene(_write(tmp_path, GOOD.replace("c0 = 10.0", "")))
     with pytest.raises(S.SceneError, match="'material' is required"):
         S.load_scene(_write(tmp_path, GOOD + "[physics]\nheat_conduction = true\n"))
+
+
+def test_required_keys_have_no_sentinel_default(tmp_path):
+    """dx, power_W and spot_diameter_m have no stand-in value: missing, they are None in the
+    dataclass and the loader says which key is required (not 'got 0.0' / 'got -1.0')."""
+    assert S.SolverConfig().dx is None
+    assert S.LaserConfig().power_W is None and S.LaserConfig().spot_diameter_m is None
+    with pytest.raises(S.SceneError, match=r"'solver.dx' is required \(the particle spacing, m\)$"):
+        S.load_scene(_write(tmp_path, GOOD.replace("dx = 0.01", "")))
+    with pytest.raises(S.SceneError, match="'solver.dx' must be > 0 m, got 0.0"):
+        S.load_scene(_write(tmp_path, GOOD.replace("dx = 0.01", "dx = 0.0")))
+    tiny = TINY.read_text()
+    for key in ("power_W", "spot_diameter_m"):
+        text = "\n".join(line for line in tiny.splitlines() if not line.startswith(key))
+        with pytest.raises(S.SceneError, match=rf"'laser.{key}' is required$"):
+            S.scene_from_dict(tomllib.loads(text), str(TINY))
 
 
 def test_new_section_is_one_dataclass_and_one_entry(tmp_path, monkeypatch):
