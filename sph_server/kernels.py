@@ -57,6 +57,15 @@ def distance2(x, i, y, j):
 
 
 @njit(cache=True)
+def norm2(v, i):
+    """Squared length Σ_d v[i, d]² of row i of v, (n, dim) float64."""
+    s = 0.0
+    for d in range(v.shape[1]):
+        s += v[i, d] * v[i, d]
+    return s
+
+
+@njit(cache=True)
 def offset2(x, j, i, out):
     """out[:] = x_j − x_i (the pair vector x_ji, m) and returns |x_ji|² [m²].
 

@@ -50,10 +50,11 @@ Attributes of :class:`Material` (SI):
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, Mapping
+
+from sph_server.toml_files import read_toml
 
 __all__ = ["Material", "MaterialError", "load_material", "MAX_TABLE", "DATA_DIR"]
 
@@ -251,13 +252,7 @@ def load_material(name_or_path: str | Path) -> Material:
         (a ValueError) naming the offending key and the file.
     """
     path = _resolve_path(name_or_path)
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise MaterialError(f"material file not found: {path}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise MaterialError(f"{path}: not valid TOML: {exc}") from None
+    doc = read_toml(path, MaterialError, "material")
 
     for key in doc:
         if key not in _TOP_LEVEL:

@@ -91,7 +91,7 @@ import numpy as np
 from numba import njit
 
 from sph_server.enthalpy import H_EV0, H_V
-from sph_server.kernels import distance2, kernel_w
+from sph_server.kernels import distance2, kernel_w, norm2
 from sph_server.surface_detection import detect_surface_kernel
 
 __all__ = [
@@ -381,16 +381,12 @@ def _sources(idx, is_surface, normal, enthalpy, dh, m, material, thermo, recoil,
 
     q_out[k] (W), F_out[k] = p_s A (N); 0 where idx[k] is not on the surface or has no
     normal. Returns the number of evaluations where eq. 5 had no root."""
-    dim = normal.shape[1]
     n_unconverged = 0
     for k in range(idx.shape[0]):
         i = idx[k]
         q_out[k] = 0.0
         F_out[k] = 0.0
-        nn = 0.0
-        for d in range(dim):
-            nn += normal[i, d] * normal[i, d]
-        if not is_surface[i] or nn == 0.0:
+        if not is_surface[i] or norm2(normal, i) == 0.0:
             continue
         mat = material[i]
         if mode_increment:

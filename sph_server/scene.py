@@ -26,13 +26,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from sph_server.kernels import KERNEL_CODES
+from sph_server.toml_files import read_toml
 
 #: ``[solver] conduction`` choices (see SolverConfig)
 CONDUCTION_METHODS = ("corrected", "mirror", "cleary_monaghan")
@@ -670,14 +670,7 @@ def load_scene(path) -> Scene:
         (a ValueError) naming the offending key and the file.
     """
     path = Path(path)
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise SceneError(f"scene file not found: {path}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SceneError(f"{path}: not valid TOML: {exc}") from None
-    return scene_from_dict(doc, str(path))
+    return scene_from_dict(read_toml(path, SceneError, "scene"), str(path))
 
 
 def scene_from_dict(doc: dict, path: str = "<dict>") -> Scene:

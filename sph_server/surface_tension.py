@@ -77,7 +77,8 @@ import numpy as np
 from numba import njit, prange
 
 from sph_server.integrator import SERIAL_BELOW_PAIR_ROWS, serial_below
-from sph_server.kernels import distance2, kernel_dw_over_r, kernel_w, offset2, support_radius2
+from sph_server.kernels import (distance2, kernel_dw_over_r, kernel_w, norm2, offset2,
+                                support_radius2)
 
 #: default normal filter: |n_i| > N_THRESHOLD / h (Morris00 uses 0.01/h for two phases;
 #: one-phase free surfaces in disordered particle sets need a larger one, see the tests)
@@ -205,10 +206,7 @@ def surface_curvature(x, m, rho, active, nvec, nbr_start, nbr_idx, h, kernel, w_
         out_reliable[i] = 0
         if not active[i]:
             continue
-        nn = 0.0
-        for d in range(dim):
-            nn += nvec[i, d] * nvec[i, d]
-        nn = math.sqrt(nn)
+        nn = math.sqrt(norm2(nvec, i))
         if nn <= thr:
             continue
         out_reliable[i] = 1
@@ -225,10 +223,7 @@ def surface_curvature(x, m, rho, active, nvec, nbr_start, nbr_idx, h, kernel, w_
             r2 = offset2(x, j, i, xji)
             if r2 >= r2max:
                 continue
-            nj = 0.0
-            for d in range(dim):
-                nj += nvec[j, d] * nvec[j, d]
-            nj = math.sqrt(nj)
+            nj = math.sqrt(norm2(nvec, j))
             if nj <= thr:
                 continue
             w = -kernel_dw_over_r(math.sqrt(r2), h, w_norm, kernel) * m[j] / rho[j]
@@ -309,10 +304,7 @@ def csf_accelerations(x, m, rho, T, active, nvec, kappa, reliable, nbr_start, nb
         out_kappa_band[i] = 0.0
         if not active[i]:
             continue
-        nn = 0.0
-        for d in range(dim):
-            nn += nvec[i, d] * nvec[i, d]
-        nn = math.sqrt(nn)
+        nn = math.sqrt(norm2(nvec, i))
         if nn == 0.0:
             continue
         num = 0.0

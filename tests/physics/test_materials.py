@@ -111,3 +111,21 @@ def test_material_is_frozen_hashable_and_picklable():
         fe.c_s = 1.0
     with pytest.raises(TypeError):
         fe.sources["c_s"] = "x"
+
+
+def test_missing_or_broken_files_name_the_file(tmp_path):
+    """A material or scene file that is missing or not TOML is an error naming that file
+    (one reader, sph_server.toml_files.read_toml, for both)."""
+    from sph_server.scene import SceneError, load_scene
+
+    missing = tmp_path / "nope.toml"
+    broken = tmp_path / "broken.toml"
+    broken.write_text("name = \n")
+    with pytest.raises(MaterialError, match=f"material file not found: {missing}"):
+        load_material(missing)
+    with pytest.raises(SceneError, match=f"scene file not found: {missing}"):
+        load_scene(missing)
+    with pytest.raises(MaterialError, match=f"{broken}: not valid TOML"):
+        load_material(broken)
+    with pytest.raises(SceneError, match=f"{broken}: not valid TOML"):
+        load_scene(broken)
