@@ -51,17 +51,11 @@ from scipy.spatial import Delaunay, cKDTree
 from sph_server.kernels import CUBIC_SPLINE, kernel_sigma, kernel_w
 
 __all__ = [
-    "METHODS",
-    "reconstruct",
     "reconstruct_delaunay",
     "reconstruct_marching_cubes",
     "colour_on_grid",
     "shepard_at_points",
-    "cavity_volume_below",
-    "mesh_area",
 ]
-
-METHODS = ("delaunay", "marching_cubes")
 
 
 @njit(cache=True)
@@ -294,43 +288,3 @@ def reconstruct_marching_cubes(x, volume, values, h, spacing, roi_lo, roi_hi, le
     cen = tri.mean(axis=1)
     tri_values = shepard_at_points(cen, x[near], volume[near], values[near], h, kernel)
     return tri, tri_values
-
-
-def reconstruct(method, **kwargs):
-    """Dispatch by name: ``"delaunay"`` (points, values) or ``"marching_cubes"`` (see there)."""
-    if method == "delaunay":
-        return reconstruct_delaunay(**kwargs)
-    if method == "marching_cubes":
-        return reconstruct_marching_cubes(**kwargs)
-    raise ValueError(f"unknown reconstruction method {method!r}; choose one of {METHODS}")
-
-
-# --------------------------------------------------------------------------- measures
-
-
-def mesh_area(triangles):
-    """Total area of triangles (m, 3, 3) in m²."""
-    t = np.asarray(triangles, dtype=np.float64)
-    return 0.5 * float(np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum())
-
-
-def cavity_volume_below(triangles, z0):
-    """Volume between the plane z = z0 and a surface below it, ∫_S (z0 − z) n_z dA (Gauss).
-
-    The flux of F = (0, 0, z − z0) through the closed boundary of the cavity (surface S, the
-    plane z0 where F = 0, vertical ROI walls where n_z = 0) gives its volume, undercuts
-    included, for an oriented mesh with normals out of the material. Exact for planar
-    triangles (F·n is linear on each). Parts of S above z0 count negative.
-
-    Parameters
-    ----------
-    triangles : (m, 3, 3) float64, m
-    z0 : float, m
-
-    Returns
-    -------
-    float, m³
-    """
-    t = np.asarray(triangles, dtype=np.float64)
-    n = 0.5 * np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])   # area-weighted normal
-    return float(np.sum((z0 - t[:, :, 2].mean(axis=1)) * n[:, 2]))

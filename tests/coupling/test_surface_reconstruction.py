@@ -11,8 +11,7 @@ import pytest
 
 from sph_server.surface_detection import detect_surface
 from sph_server.kernels import CUBIC_SPLINE, WENDLAND_C2, kernel_sigma, kernel_w
-from sph_server.surface_reconstruction import (cavity_volume_below, colour_on_grid, mesh_area,
-                                               reconstruct, reconstruct_delaunay,
+from sph_server.surface_reconstruction import (colour_on_grid, reconstruct_delaunay,
                                                reconstruct_marching_cubes, shepard_at_points)
 
 from .particle_sets import csr_neighbours, lattice
@@ -27,6 +26,22 @@ ROI_AREA = (L - 8 * DX) ** 2
 
 R_P, D_P = 14 * DX, 10 * DX           # paraboloid crater radius and depth
 R_N, R_B, Z_B = 4 * DX, 8 * DX, H - 13 * DX   # bottle: neck radius, bulb radius, bulb centre
+
+
+def mesh_area(triangles):
+    """Total area of triangles (m, 3, 3) in m²."""
+    t = np.asarray(triangles, dtype=np.float64)
+    return 0.5 * float(np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum())
+
+
+def cavity_volume_below(triangles, z0):
+    """Volume between the plane z = z0 and a surface below it, ∫_S (z0 − z) n_z dA (Gauss):
+    the flux of F = (0, 0, z − z0) through the cavity's closed boundary (S, the plane z0 where
+    F = 0, vertical ROI walls where n_z = 0), undercuts included, for normals out of the
+    material; exact for planar triangles. m³."""
+    t = np.asarray(triangles, dtype=np.float64)
+    n = 0.5 * np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])   # area-weighted normal
+    return float(np.sum((z0 - t[:, :, 2].mean(axis=1)) * n[:, 2]))
 
 
 def flat_in(p):
@@ -145,9 +160,8 @@ def test_marching_cubes_keeps_undercut_geometry():
     """The bottle's bulb is wider than its neck: the mesh has points under the overhang,
     at radius > neck radius and depth below the neck, that a graph z(x, y) cannot have."""
     x = particles("bottle")
-    tri, _ = reconstruct(method="marching_cubes", x=x, volume=np.full(len(x), DX ** 3),
-                         values=np.zeros(len(x)), h=1.2 * DX, spacing=DX / 2,
-                         roi_lo=ROI_LO, roi_hi=ROI_HI)
+    tri, _ = reconstruct_marching_cubes(x, np.full(len(x), DX ** 3), np.zeros(len(x)), 1.2 * DX,
+                                        DX / 2, ROI_LO, ROI_HI)
     v = tri.reshape(-1, 3)
     r = np.hypot(v[:, 0] - CX, v[:, 1] - CY)
     widest = r[v[:, 2] < H - 2 * DX].max()
@@ -205,7 +219,5 @@ def test_empty_and_bad_input():
         reconstruct_delaunay(np.zeros((5, 3)), np.zeros(5))
     with pytest.raises(ValueError, match="roi"):
         reconstruct_marching_cubes(x, np.ones(len(x)), np.zeros(len(x)), DX, DX, ROI_HI, ROI_LO)
-    with pytest.raises(ValueError, match="unknown reconstruction method"):
-        reconstruct("alpha_shape", points=x, values=np.zeros(len(x)))
     with pytest.raises(ValueError, match="values"):
         reconstruct_delaunay(x, np.zeros(3))
