@@ -83,3 +83,25 @@ def test_kernel_code_names():
     assert kernel_code("cubic_spline") == CUBIC_SPLINE
     with pytest.raises(ValueError, match="unknown kernel 'gauss'"):
         kernel_code("gauss")
+
+
+def test_pair_geometry_helpers_against_numpy():
+    """support_radius2 = (2h)², and distance2 / offset2 / norm2 (the pair loops' geometry)
+    against numpy, bit for bit for the summation order d = 0 .. dim-1."""
+    from sph_server.kernels import SUPPORT_FACTOR, distance2, norm2, offset2, support_radius2
+
+    h = 1.3e-5
+    assert support_radius2(h) == pytest.approx((SUPPORT_FACTOR * h) ** 2, rel=1e-15)
+    rng = np.random.default_rng(7)
+    for dim in (2, 3):
+        x = rng.normal(size=(5, dim))
+        y = rng.normal(size=(4, dim))
+        out = np.empty(dim)
+        for i in range(5):
+            assert norm2(x, i) == pytest.approx(float(x[i] @ x[i]), rel=1e-15)
+            for j in range(4):
+                d = x[i] - y[j]
+                assert distance2(x, i, y, j) == pytest.approx(float(d @ d), rel=1e-15)
+                r2 = offset2(x, i, 2, out)          # x_i − x_2
+                np.testing.assert_array_equal(out, x[i] - x[2])
+                assert r2 == distance2(x, i, x, 2)
