@@ -26,13 +26,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from sph_server.kernels import KERNEL_CODES
+from sph_server.toml_files import read_toml
 
 #: ``[solver] conduction`` choices (see SolverConfig)
 CONDUCTION_METHODS = ("corrected", "mirror", "cleary_monaghan")
@@ -61,7 +61,7 @@ class PhysicsConfig:
     recoil : bool — recoil pressure on evaporating surface particles (paper §2.2).
     recoil_mode : str — "increment" (default, Δt-consistent Q_s) or "eq4" (paper eq. 4).
     recoil_area : str — A of paper eqs. 2 and 5, and the area the recoil pressure acts on
-        (``sph_server.recoil_force``): "particle" (default, A = dx^(dim-1), the surface
+        (``sph_server.recoil``): "particle" (default, A = dx^(dim-1), the surface
         patch one particle stands for: the local vapour flux) or "spot" (A = π r_spot², the
         paper's "area of the laser spot at the surface"; needs ``[laser]``).
     evaporation : str — how a particle in the evaporation range loses its vapour
@@ -190,7 +190,7 @@ class SolverConfig:
     heating_fraction : float — heating limit of a scene with a laser or phase change: no
         particle's enthalpy may change by more than this fraction of min(H_f, 100 K c_s) in
         one step, dt <= heating_fraction min(H_f, 100 K c_s) / |dh/dt|max
-        (``sph_server.melt_physics.HeatingLimit``). Default 0.1; its error against the
+        (``sph_server.phase_change.HeatingLimit``). Default 0.1; its error against the
         fraction is measured in docs/work_precision.md. In (0, 1].
     conduction : str — the heat-conduction sum (``sph_server.heat_conduction``):
         ``"corrected"`` (default): Cleary & Monaghan with mirror-image terms at free
@@ -212,7 +212,7 @@ class SolverConfig:
         ``stability.solid_substeps`` (max, mean).
     """
 
-    dx: float = 0.0
+    dx: float | None = None
     h_over_dx: float = 1.3
     kernel: str = "wendland_c2"
     cfl: float = 0.25
@@ -229,8 +229,10 @@ class SolverConfig:
     solid_substeps: int | str = 1
 
     def validate(self, err):
+        if self.dx is None:
+            err("dx", "is required (the particle spacing, m)")
         if not self.dx > 0:
-            err("dx", f"is required and must be > 0, got {self.dx}")
+            err("dx", f"must be > 0 m, got {self.dx}")
         if not 0.5 <= self.h_over_dx <= 4.0:
             err("h_over_dx", f"must be in [0.5, 4], got {self.h_over_dx}")
         if self.kernel not in KERNEL_CODES:
@@ -354,8 +356,8 @@ class LaserConfig:
     reflection : "specular" (default) or "lambert". sampling : "random" (default) or "sobol".
     """
 
-    power_W: float = -1.0
-    spot_diameter_m: float = 0.0
+    power_W: float | None = None
+    spot_diameter_m: float | None = None
     profile: str = "gaussian"
     position: tuple[float, ...] | None = None
     velocity: tuple[float, ...] | None = None
@@ -372,10 +374,13 @@ class LaserConfig:
     sampling: str = "random"
 
     def validate(self, err):
+        for key in ("power_W", "spot_diameter_m"):
+            if getattr(self, key) is None:
+                err(key, "is required")
         if not (self.power_W >= 0 and math.isfinite(self.power_W)):
-            err("power_W", f"is required and must be >= 0 W, got {self.power_W}")
+            err("power_W", f"must be >= 0 W, got {self.power_W}")
         if not (self.spot_diameter_m > 0 and math.isfinite(self.spot_diameter_m)):
-            err("spot_diameter_m", f"is required and must be > 0 m, got {self.spot_diameter_m}")
+            err("spot_diameter_m", f"must be > 0 m, got {self.spot_diameter_m}")
         if self.profile not in ("gaussian", "tophat"):
             err("profile", f"must be 'gaussian' or 'tophat', got {self.profile!r}")
         for key in ("position", "velocity"):
@@ -665,14 +670,7 @@ def load_scene(path) -> Scene:
         (a ValueError) naming the offending key and the file.
     """
     path = Path(path)
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise SceneError(f"scene file not found: {path}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SceneError(f"{path}: not valid TOML: {exc}") from None
-    return scene_from_dict(doc, str(path))
+    return scene_from_dict(read_toml(path, SceneError, "scene"), str(path))
 
 
 def scene_from_dict(doc: dict, path: str = "<dict>") -> Scene:

@@ -65,13 +65,13 @@ def particles_from_scene(scene, materials, params_table):
                                              gamma, fl.background_pressure) for d in depth])
             else:
                 rho = np.full(x.shape[0], rho_b)
-            kind, phase = P.KIND_FLUID, P.PHASE_LIQUID
+            kind, phase = P.KIND_MATTER, P.PHASE_LIQUID
         elif box.kind == "solid":
             if box.density is None and mat is None:
                 raise ValueError(f"{scene.path}: box[{ib}].density is required for a solid "
                                  "box when no material is given")
             rho = np.full(x.shape[0], box.density if box.density is not None else mat.rho_s)
-            kind, phase = P.KIND_FLUID, P.PHASE_SOLID
+            kind, phase = P.KIND_MATTER, P.PHASE_SOLID
         else:
             rho_w = box.density if box.density is not None else (
                 rho0 if scene.physics.fluid or mat is None else mat.rho_s)

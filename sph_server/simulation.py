@@ -319,7 +319,7 @@ class Simulation:
         self._wall_rows = None  # follows the mobile mask and the neighbour list
         self._geometry_valid = False
         if self.fluid_on:
-            np.logical_and(p.kind == P.KIND_FLUID, p.phase == P.PHASE_LIQUID, out=self.mobile.view(bool))
+            np.logical_and(p.kind == P.KIND_MATTER, p.phase == P.PHASE_LIQUID, out=self.mobile.view(bool))
         else:
             self.mobile[:] = 0
         if self.has_thermal:
