@@ -113,6 +113,81 @@ def elastic_moduli(E, nu, dim):
     return K, mu
 
 
+@njit(cache=True)
+def _tensile_part(A, out):
+    """``out = sum_k max(l_k, 0) e_k e_k^T`` of a symmetric 2x2 or 3x3 matrix A (its
+    tensile principal part), in closed form: the eigenvalues from the trigonometric
+    solution of the characteristic cubic (O.K. Smith, Commun. ACM 4 (1961) 168), the
+    projectors from Sylvester's formula ``P_k = prod_{l != k} (A - l_l I)/(l_k - l_l)``,
+    written with the eigenvalue of the other sign so that the denominators never vanish:
+    one tensile value ``l_1 P_1``, two ``A - l_3 P_3``, all ``A``, none 0.  Replaces
+    ``numpy.linalg.eigh`` per particle (the same sum up to rounding; near a double
+    eigenvalue the cubic's roots lose digits, ~1e-8 of the matrix's scale).
+    A, out : (dim, dim) float64."""
+    dim = A.shape[0]
+    if dim == 2:
+        m = 0.5 * (A[0, 0] + A[1, 1])
+        d = math.sqrt(0.25 * (A[0, 0] - A[1, 1]) ** 2 + A[0, 1] * A[1, 0])
+        l1, l2 = m + d, m - d
+        for a in range(2):
+            for b in range(2):
+                out[a, b] = 0.0
+        if l1 <= 0.0:
+            return
+        if l2 >= 0.0:
+            for a in range(2):
+                for b in range(2):
+                    out[a, b] = A[a, b]
+            return
+        c = l1 / (l1 - l2)
+        for a in range(2):
+            for b in range(2):
+                out[a, b] = c * (A[a, b] - (l2 if a == b else 0.0))
+        return
+    p1 = A[0, 1] * A[0, 1] + A[0, 2] * A[0, 2] + A[1, 2] * A[1, 2]
+    q = (A[0, 0] + A[1, 1] + A[2, 2]) / 3.0
+    p2 = (A[0, 0] - q) ** 2 + (A[1, 1] - q) ** 2 + (A[2, 2] - q) ** 2 + 2.0 * p1
+    if p2 == 0.0:
+        l1 = l2 = l3 = q
+    else:
+        pp = math.sqrt(p2 / 6.0)
+        b00 = (A[0, 0] - q) / pp
+        b11 = (A[1, 1] - q) / pp
+        b22 = (A[2, 2] - q) / pp
+        b01 = A[0, 1] / pp
+        b02 = A[0, 2] / pp
+        b12 = A[1, 2] / pp
+        r = 0.5 * (b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02)
+                   + b02 * (b01 * b12 - b11 * b02))
+        r = min(1.0, max(-1.0, r))
+        phi = math.acos(r) / 3.0
+        l1 = q + 2.0 * pp * math.cos(phi)
+        l3 = q + 2.0 * pp * math.cos(phi + 2.0 * math.pi / 3.0)
+        l2 = 3.0 * q - l1 - l3
+    if l1 <= 0.0:
+        for a in range(3):
+            for b in range(3):
+                out[a, b] = 0.0
+        return
+    if l3 >= 0.0:
+        for a in range(3):
+            for b in range(3):
+                out[a, b] = A[a, b]
+        return
+    # (A - x I)(A - y I) = A^2 - (x + y) A + x y I
+    if l2 <= 0.0:
+        x, y, c, base = l2, l3, l1 / ((l1 - l2) * (l1 - l3)), 0.0
+    else:
+        x, y, c, base = l1, l2, -l3 / ((l3 - l1) * (l3 - l2)), 1.0
+    for a in range(3):
+        for b in range(3):
+            a2 = A[a, 0] * A[0, b] + A[a, 1] * A[1, b] + A[a, 2] * A[2, b]
+            prod = a2 - (x + y) * A[a, b]
+            if a == b:
+                prod += x * y
+            out[a, b] = base * A[a, b] + c * prod
+
+
 @njit(cache=True, parallel=True)
 def elastic_stress(rho, S, T, active, rho_free, T_free, c2, alpha_lin, eps_as,
                    out_p, out_sig, out_R):
@@ -145,14 +220,12 @@ def elastic_stress(rho, S, T, active, rho_free, T_free, c2, alpha_lin, eps_as,
                 out_R[i, a, b] = 0.0
         if eps_as <= 0.0:
             continue
-        vals, vecs = np.linalg.eigh(sig)
         inv_r2 = 1.0 / (rho[i] * rho[i])
-        for k in range(dim):
-            if vals[k] > 0.0:
-                rk = -eps_as * vals[k] * inv_r2
-                for a in range(dim):
-                    for b in range(dim):
-                        out_R[i, a, b] += rk * vecs[a, k] * vecs[b, k]
+        ten = np.empty((dim, dim))
+        _tensile_part(sig, ten)
+        for a in range(dim):
+            for b in range(dim):
+                out_R[i, a, b] = -eps_as * ten[a, b] * inv_r2
 
 
 @njit(cache=True)
@@ -187,6 +260,40 @@ def update_solid_state(kind, phase, rho, T, out_solid, rho_free, T_free, S):
 
 
 @njit(cache=True)
+def _invert(Mc, out):
+    """``out = Mc^-1`` in closed form (adjugate over det) for dim 2 or 3; returns False,
+    leaving ``out`` alone, when Mc is near singular (``|det| <= 1e-3 |Mc_00 Mc_dd|``:
+    too few neighbours to correct).  Same test as before, without LAPACK's LU per call."""
+    dim = Mc.shape[0]
+    if dim == 2:
+        det = Mc[0, 0] * Mc[1, 1] - Mc[0, 1] * Mc[1, 0]
+    else:
+        c00 = Mc[1, 1] * Mc[2, 2] - Mc[1, 2] * Mc[2, 1]
+        c01 = Mc[1, 2] * Mc[2, 0] - Mc[1, 0] * Mc[2, 2]
+        c02 = Mc[1, 0] * Mc[2, 1] - Mc[1, 1] * Mc[2, 0]
+        det = Mc[0, 0] * c00 + Mc[0, 1] * c01 + Mc[0, 2] * c02
+    if not (abs(det) > 1e-3 * abs(Mc[0, 0] * Mc[dim - 1, dim - 1]) and det != 0.0):
+        return False
+    inv = 1.0 / det
+    if dim == 2:
+        out[0, 0] = Mc[1, 1] * inv
+        out[0, 1] = -Mc[0, 1] * inv
+        out[1, 0] = -Mc[1, 0] * inv
+        out[1, 1] = Mc[0, 0] * inv
+        return True
+    out[0, 0] = c00 * inv
+    out[1, 0] = c01 * inv
+    out[2, 0] = c02 * inv
+    out[0, 1] = (Mc[0, 2] * Mc[2, 1] - Mc[0, 1] * Mc[2, 2]) * inv
+    out[1, 1] = (Mc[0, 0] * Mc[2, 2] - Mc[0, 2] * Mc[2, 0]) * inv
+    out[2, 1] = (Mc[0, 1] * Mc[2, 0] - Mc[0, 0] * Mc[2, 1]) * inv
+    out[0, 2] = (Mc[0, 1] * Mc[1, 2] - Mc[0, 2] * Mc[1, 1]) * inv
+    out[1, 2] = (Mc[0, 2] * Mc[1, 0] - Mc[0, 0] * Mc[1, 2]) * inv
+    out[2, 2] = (Mc[0, 0] * Mc[1, 1] - Mc[0, 1] * Mc[1, 0]) * inv
+    return True
+
+
+@njit(cache=True)
 def _jaumann(i, Lg, Mc, S, shear_mod, out_dS):
     """Corrected velocity gradient → Hooke/Jaumann stress rate of particle i; returns tr L.
 
@@ -197,9 +304,16 @@ def _jaumann(i, Lg, Mc, S, shear_mod, out_dS):
     Lg, Mc : (dim, dim) float64; S, out_dS : (n, dim, dim) Pa, Pa/s.
     """
     dim = Lg.shape[0]
-    det = np.linalg.det(Mc)
-    if abs(det) > 1e-3 * abs(Mc[0, 0] * Mc[dim - 1, dim - 1]) and det != 0.0:
-        Lg = Lg @ np.linalg.inv(Mc)
+    B = np.empty((dim, dim))
+    if _invert(Mc, B):
+        L = np.zeros((dim, dim))
+        for a in range(dim):
+            for b in range(dim):
+                acc = 0.0
+                for c in range(dim):
+                    acc += Lg[a, c] * B[c, b]
+                L[a, b] = acc
+        Lg = L
     tr = 0.0
     for a in range(dim):
         tr += Lg[a, a]
@@ -215,6 +329,16 @@ def _jaumann(i, Lg, Mc, S, shear_mod, out_dS):
                 rot += S[i, a, c] * om_bc + om_ac * S[i, c, b]
             out_dS[i, a, b] = 2.0 * shear_mod * e_ab + rot
     return tr
+
+
+@njit(cache=True)
+def _fn_power(q, n_as):
+    """``q ** n_as`` of the artificial stress's ``f_ij^n``, by two squarings for the usual
+    n = 4 [GMS01, sect. 4] (pow() costs more than the rest of a pair)."""
+    if n_as == 4.0:
+        q2 = q * q
+        return q2 * q2
+    return q ** n_as
 
 
 @njit(cache=True, parallel=True)
@@ -271,7 +395,7 @@ def elastic_rates(x, v, m, rho, S, sig, R, fixed, nbr_start, nbr_idx, h, kernel,
                 pi_ij = -alpha_av * c_sound * mu_ij / (0.5 * (rho[i] + rho[j]))
             fn = 0.0
             if n_as > 0.0:
-                fn = (kernel_w(r, h, sigma, kernel) / w_dp) ** n_as
+                fn = _fn_power(kernel_w(r, h, sigma, kernel) / w_dp, n_as)
             rj2 = 1.0 / (rho[j] * rho[j])
             for a in range(dim):
                 s = 0.0
@@ -342,6 +466,8 @@ def solid_rates(x, v, m, rho, S, sig, R, solid, mobile, rho_eff, p_wall, v_visc,
         xij = np.empty(dim)
         for kk in range(nbr_start[i], nbr_start[i + 1]):
             j = nbr_idx[kk]
+            if (mobile[j] and not coupling) or (not mobile[j] and not internal):
+                continue  # a pair the split leaves to the other rate
             r2 = 0.0
             for d in range(dim):
                 xij[d] = x[i, d] - x[j, d]
@@ -351,8 +477,6 @@ def solid_rates(x, v, m, rho, S, sig, R, solid, mobile, rho_eff, p_wall, v_visc,
             r = math.sqrt(r2)
             F = kernel_dw_over_r(r, h, sigma, kernel)
             if mobile[j]:
-                if not coupling:
-                    continue
                 # reaction of the Adami wall force on the liquid j (sph_server.wcsph)
                 rw = rho_eff[i]
                 vdotx = 0.0
@@ -366,8 +490,6 @@ def solid_rates(x, v, m, rho, S, sig, R, solid, mobile, rho_eff, p_wall, v_visc,
                     lam = m[j] * (rho[j] * nu + rw * nu) * F * r2 / (rho[j] * rw * (r2 + eta2))
                 for d in range(dim):
                     acc[d] += -m[j] * coef * F * xij[d] + lam * (v_visc[i, d] - v[j, d])
-                continue
-            if not internal:
                 continue
             if solid[j]:
                 Vj = m[j] / rho[j]
@@ -393,7 +515,7 @@ def solid_rates(x, v, m, rho, S, sig, R, solid, mobile, rho_eff, p_wall, v_visc,
                 pi_ij = -alpha_solid * c_solid * mu_ij / (0.5 * (rho_i + rho_j))
             fn = 0.0
             if n_as > 0.0:
-                fn = (kernel_w(r, h, sigma, kernel) / w_dp) ** n_as
+                fn = _fn_power(kernel_w(r, h, sigma, kernel) / w_dp, n_as)
             rj2 = 1.0 / (rho_j * rho_j)
             for a in range(dim):
                 s = 0.0

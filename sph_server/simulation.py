@@ -528,21 +528,26 @@ class Simulation:
     def _solid_stress(self):
         """Elastic pressure (into ``p.p``), total and artificial stress of the solid rows."""
         p = self.particles
-        elastic_stress(p.rho, self.S, p.T, self.solid, self.rho_free, self.T_free,
-                       self.c2_solid, self.alpha_lin, self.eps_as, p.p, self.sig, self.R_as)
+        with serial_below(self.n_solid, SERIAL_BELOW_ROWS):  # per-particle: see integrator
+            elastic_stress(p.rho, self.S, p.T, self.solid, self.rho_free, self.T_free,
+                           self.c2_solid, self.alpha_lin, self.eps_as, p.p, self.sig, self.R_as)
 
     def _solid_fast_rates(self, a, drho, dS, T):
         """The solid's own rates (solid-solid and clamp pairs, no melt, no gravity) at its
         current state with temperature ``T (n,) K``: a (n,dim), drho (n,), dS (n,dim,dim),
         solid rows (the fast part of multiple time stepping)."""
+        from sph_server.integrator import SERIAL_BELOW_PAIR_ROWS
+
         p = self.particles
-        elastic_stress(p.rho, self.S, T, self.solid, self.rho_free, self.T_free,
-                       self.c2_solid, self.alpha_lin, self.eps_as, p.p, self.sig, self.R_as)
-        solid_rates(p.x, p.v, p.m, p.rho, self.S, self.sig, self.R_as, self.solid,
-                    self.mobile, _EMPTY1, _EMPTY1, _EMPTY2, self.nbr_start, self.nbr_idx,
-                    self.h, self.kernel, self.sigma, self.mu, self.c_solid, self.alpha_solid,
-                    self.n_as, self.w_dp, self.c0, self.alpha, self.nu, self.gravity,
-                    PAIRS_INTERNAL, a, drho, dS)
+        # small solids on one thread (threads write rows only: same result, less waiting)
+        with serial_below(self.n_solid, SERIAL_BELOW_PAIR_ROWS):
+            elastic_stress(p.rho, self.S, T, self.solid, self.rho_free, self.T_free,
+                           self.c2_solid, self.alpha_lin, self.eps_as, p.p, self.sig, self.R_as)
+            solid_rates(p.x, p.v, p.m, p.rho, self.S, self.sig, self.R_as, self.solid,
+                        self.mobile, _EMPTY1, _EMPTY1, _EMPTY2, self.nbr_start, self.nbr_idx,
+                        self.h, self.kernel, self.sigma, self.mu, self.c_solid,
+                        self.alpha_solid, self.n_as, self.w_dp, self.c0, self.alpha, self.nu,
+                        self.gravity, PAIRS_INTERNAL, a, drho, dS)
 
     def _evaluate(self, a, drho, dh, dS=_EMPTY3, fast=True):
         """Rates at the particles' current state into a (n,dim), drho (n,), dh (n,) and,
@@ -849,18 +854,23 @@ class Simulation:
         dts = dt / k
         self.disp2[:] = 0.0
         disp2 = 0.0
-        for _ in range(k):
-            solid_substep_predict(p.x, p.v, p.rho, self.S, self.a_fast, self.a, self.drho_fast,
-                                  self.dS, solid, dts, self.v_sub0, self.rho_sub0,
-                                  self.S_sub0, self.x0, self.disp2)
-            self._solid_fast_rates(self.a_fast_new, self.drho_fast_new, self.dS_new, self.T_sub)
-            solid_substep_correct(p.v, p.rho, self.S, self.v_sub0, self.rho_sub0, self.S_sub0,
-                                  self.a_fast, self.drho_fast, self.dS, self.a_fast_new,
-                                  self.drho_fast_new, self.dS_new, self.a, solid, dts)
-            self.a_fast, self.a_fast_new = self.a_fast_new, self.a_fast
-            self.drho_fast, self.drho_fast_new = self.drho_fast_new, self.drho_fast
-            self.dS, self.dS_new = self.dS_new, self.dS
-            disp2 = max(disp2, float(self.disp2.max()))
+        from sph_server.integrator import SERIAL_BELOW_PAIR_ROWS
+
+        with serial_below(self.n_solid, SERIAL_BELOW_PAIR_ROWS):  # as _solid_fast_rates
+            for _ in range(k):
+                solid_substep_predict(p.x, p.v, p.rho, self.S, self.a_fast, self.a,
+                                      self.drho_fast, self.dS, solid, dts, self.v_sub0,
+                                      self.rho_sub0, self.S_sub0, self.x0, self.disp2)
+                self._solid_fast_rates(self.a_fast_new, self.drho_fast_new, self.dS_new,
+                                       self.T_sub)
+                solid_substep_correct(p.v, p.rho, self.S, self.v_sub0, self.rho_sub0,
+                                      self.S_sub0, self.a_fast, self.drho_fast, self.dS,
+                                      self.a_fast_new, self.drho_fast_new, self.dS_new, self.a,
+                                      solid, dts)
+                self.a_fast, self.a_fast_new = self.a_fast_new, self.a_fast
+                self.drho_fast, self.drho_fast_new = self.drho_fast_new, self.drho_fast
+                self.dS, self.dS_new = self.dS_new, self.dS
+                disp2 = max(disp2, float(self.disp2.max()))
         self._substeps_last = k
         np.copyto(self.v_end, p.v)
         sel = solid.view(bool)

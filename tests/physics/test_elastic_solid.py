@@ -93,3 +93,31 @@ def test_jaumann_rate_of_rigid_rotation():
     inner = np.all(np.abs(x) < 3 * DX, axis=1)
     assert np.allclose(s.dS[inner], expect, rtol=1e-6, atol=1e-6 * np.abs(expect).max())
     assert np.allclose(s.drho, 0.0, atol=1e-9 * RHO * w)
+
+
+def test_tensile_part_matches_eigh():
+    """The closed-form tensile principal part (artificial stress of GMS01 eqs. 4.1-4.3)
+    against numpy's eigh: random symmetric 2x2 / 3x3 stresses of every sign pattern, and
+    double / triple eigenvalues, to 1e-9 of the matrix's scale (measured ~1e-15 off the
+    degenerate cases)."""
+    from sph_server.elastic_solid import _tensile_part
+
+    rng = np.random.default_rng(7)
+    cases = []
+    for dim in (2, 3):
+        for _ in range(400):
+            q, _r = np.linalg.qr(rng.normal(size=(dim, dim)))
+            lam = rng.normal(size=dim) * 10.0 ** rng.uniform(0, 9)
+            cases.append(q @ np.diag(lam) @ q.T)
+        q, _r = np.linalg.qr(rng.normal(size=(dim, dim)))
+        for lam in ([1e6] * dim, [-1e6] * dim, [0.0] * dim, [2e6, 2e6, -1e6][:dim],
+                    [-2e6, -2e6, 1e6][:dim], [1e6, 0.0, -1e6][:dim]):
+            cases.append(q @ np.diag(lam) @ q.T)
+    for A in cases:
+        A = 0.5 * (A + A.T)
+        vals, vecs = np.linalg.eigh(A)
+        expect = (vecs * np.maximum(vals, 0.0)) @ vecs.T
+        out = np.empty_like(A)
+        _tensile_part(A, out)
+        scale = max(np.abs(vals).max(), 1e-300)
+        assert np.abs(out - expect).max() <= 1e-9 * scale, (A, out, expect)
