@@ -560,6 +560,8 @@ class RecoilPressure:
         gh = sim.ghosts if n_real < n else None
         if gh is not None:  # symmetry ghosts: their rates are their sources', not evaluated here
             cand[n_real:] = False
+            if not cand.any():   # only ghost rows passed: no real particle evaporates
+                return
         A = self.area(sim)
         spot = self.area_mode == "spot"
         # the surface layer in reach of the candidates: classify it together with them

@@ -192,3 +192,34 @@ def test_spot_area_needs_the_laser():
     doc["physics"]["recoil_area"] = "laser"
     with pytest.raises(SceneError, match="recoil_area"):
         scene_from_dict(doc, "x.toml")
+
+
+def test_spot_area_with_only_ghost_rows_evaporating_adds_nothing():
+    """Symmetry planes: a candidate test can pass on mirror ghosts only (their rates are
+    their sources', not this evaluation's); the spot-area recoil then has no real candidate
+    and must add nothing — it used to take the min of an empty array (a quarter spot weld
+    with recoil_area = "spot" stopped at 0.15 ms with 'zero-size array to reduction')."""
+    dx, L = 50e-6, 3e-4
+    doc = {"name": "quarter", "dim": 3, "end_time": 1e-3, "material": "iron",
+           "physics": {"fluid": True, "heat_conduction": True, "gravity": False,
+                       "phase_change": True, "recoil": True, "recoil_area": "spot"},
+           "fluid": {"c0": 150.0, "rho0": 7874.0}, "solver": {"dx": dx},
+           "laser": {"power_W": 1000.0, "spot_diameter_m": 2e-4},
+           "domain": {"symmetry": ["x", "y"]},
+           "box": [{"kind": "fluid", "lower": [0.0, 0.0, -3 * dx], "upper": [L, L, 0.0],
+                    "temperature": 3000.0},
+                   {"kind": "wall", "lower": [0.0, 0.0, -6 * dx], "upper": [L, L, -3 * dx]}]}
+    sim = Simulation.from_scene(scene_from_dict(doc, "quarter"))
+    thermo = thermo_params_table([load_material("iron")])
+    sim.particles.h[:] = thermo[0, H_EV0]
+    sim.refresh_neighbours()
+    sim.refresh_masks()
+    p = sim.with_ghosts()   # the rows a term sees inside the Simulation's evaluation
+    sim.particles = p
+    assert sim.n_real < p.n, "the scene has mirror ghosts"
+    ghost = np.arange(p.n) >= sim.n_real
+    dh = np.where(ghost & (p.x[:, 2] > -dx), 3e9 * dx ** 2 / p.m, 0.0)
+    term = sim.term("recoil")
+    a = np.zeros((p.n, 3))
+    _recoil_rates(term, sim, a, dh)
+    assert not a.any() and not term.p_recoil.any()
