@@ -11,7 +11,7 @@ no conduction loss — e.g. Semak & Matsunawa, J. Phys. D 30 (1997) 2541, eq. 1 
 * **evaporation** (the floor leaves as vapour only):
   ``V_evap = I_abs / (rho_s (h_ev1 − h_0))``,
 
-with the enthalpies of ``sph_server.enthalpy`` (h_liq = end of melting, h_ev1 = end of
+with the enthalpies of ``sph_server.heat.enthalpy`` (h_liq = end of melting, h_ev1 = end of
 evaporation, h_0 = h(T_0) of the plate) and ``I_abs`` the mean absorbed intensity over the
 spot: the run's absorbed power over its first exchanges / (π w²), w the spot radius.  The
 measured speed is the least-squares slope of the axial depth against time over the
@@ -33,8 +33,8 @@ if str(ROOT) not in sys.path:
 
 
 def bounds(run_dir: Path) -> dict:
-    from sph_server import enthalpy as en
-    from sph_server.materials import load_material
+    from sph_server.heat import enthalpy as en
+    from sph_server.base.materials import load_material
 
     run_dir = Path(run_dir)
     s = json.loads((run_dir / "summary.json").read_text())

@@ -4,7 +4,7 @@
 
 A jittered cubic lattice of side³ particles (spacing dx, jitter 5 % dx), search radius
 2h + skin = 3.25 dx (h/dx = 1.3, skin factor 0.25 of the weld scenes). ``keyhole`` is
-``sph_server.neighbours.build_cell_list`` (cells of radius/2, 5³ block, x-contiguous ranges);
+``sph_server.base.neighbours.build_cell_list`` (cells of radius/2, 5³ block, x-contiguous ranges);
 ``reference`` is the textbook cell list (cells of edge = radius, 3³ block, one cell at a
 time, count and fill passes) written here with the same numba options. Both give the same
 pairs (checked); best of 5 builds after a warm-up.
@@ -67,7 +67,7 @@ def _ref_fill(x, r2, lo, edge, nc, cs, cp, start, out):
 
 
 def reference_build(x, radius):
-    from sph_server.neighbours import _bin_particles, cell_keys
+    from sph_server.base.neighbours import _bin_particles, cell_keys
 
     n = x.shape[0]
     keys = np.empty(n, dtype=np.int64)
@@ -98,7 +98,7 @@ def _best(fn, reps=5):
 def main(argv=None):
     import numba
 
-    from sph_server.neighbours import build_cell_list, cell_order
+    from sph_server.base.neighbours import build_cell_list, cell_order
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--side", type=int, default=30)

@@ -4,7 +4,7 @@ PySPH runs its own example ``pysph.examples.dam_break_3d`` (WCSPH, Wendland C2 -
 PySPH's ``WendlandQuintic`` -- h/dx = 1.3, EPEC integrator, Tait EOS with Hughes-Graham
 wall correction, Monaghan AV alpha = 0.25, c0 = 10 sqrt(2 g 0.55)) in a subprocess through the
 python of a separate virtual environment, so the project never imports PySPH.  keyhole runs
-in-process on a scene from :func:`sph_server.scene.scene_from_dict` with the same dx, the same
+in-process on a scene from :func:`sph_server.base.scene.scene_from_dict` with the same dx, the same
 fluid lattice counts (so the same number of fluid particles), the same tank (3.22 x 1.0 m, open
 top, two wall layers like PySPH's lattice points at 0 and -dx) and the same obstacle, Wendland C2,
 h/dx = 1.3, rho0 = 1000, the same c0 and alpha; fluid only (no heat), gravity on.
@@ -89,7 +89,7 @@ def pysph_fluid_counts(dx: float) -> tuple[int, int, int]:
 def keyhole_scene(dx: float, wall_layers: int):
     """The dam break as a keyhole scene: fluid block with PySPH's lattice counts, open tank,
     obstacle; all lengths in m."""
-    from sph_server.scene import scene_from_dict
+    from sph_server.base.scene import scene_from_dict
 
     nx, ny, nz = pysph_fluid_counts(dx)
     w = wall_layers * dx
@@ -116,7 +116,7 @@ def keyhole_scene(dx: float, wall_layers: int):
 def run_keyhole(dx: float, steps: int, threads: int, wall_layers: int) -> dict:
     import numba
 
-    from sph_server.simulation import Simulation
+    from sph_server.solver.simulation import Simulation
 
     numba.set_num_threads(threads)
     scene, _ = keyhole_scene(dx, wall_layers)

@@ -12,7 +12,7 @@ B. a constant absorbed intensity I on A, the particle entering the evaporation r
    first step gives I A for every Δt; averaged over the particle's life in the range
    (N = H_v m/(I A Δt) steps) it gives (N+1)/2 · I A ∝ 1/Δt. The increment form
    [e(h_new) − e(h_old)]⁺ m/Δt (in the solver its rate form m max(dh/dt, 0),
-   sph_server.recoil.RecoilPressure) gives I A at every step.
+   sph_server.surface.recoil.RecoilPressure) gives I A at every step.
 """
 
 from __future__ import annotations
@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sph_server import enthalpy as en
-from sph_server.materials import load_material
-from sph_server.recoil import P_ATM, evaporation_power, recoil_params, surface_state
+from sph_server.heat import enthalpy as en
+from sph_server.base.materials import load_material
+from sph_server.surface.recoil import P_ATM, evaporation_power, recoil_params, surface_state
 
 DTS = np.array([1e-9, 3e-9, 1e-8, 3e-8, 1e-7, 3e-7, 1e-6])
 

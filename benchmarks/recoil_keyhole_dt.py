@@ -26,8 +26,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from sph_server.runner import CoupledRun  # noqa: E402
-from sph_server.scene import scene_from_dict  # noqa: E402
+from sph_server.run.runner import CoupledRun  # noqa: E402
+from sph_server.base.scene import scene_from_dict  # noqa: E402
 from tests.direct_exchange import DirectExchange  # noqa: E402
 
 

@@ -29,9 +29,9 @@ if str(ROOT) not in sys.path:
 def measure() -> dict:
     import numba
 
-    from sph_server.scene import scene_from_dict
-    from sph_server.simulation import Simulation
-    from sph_server.surface_tension import SurfaceTensionCSF
+    from sph_server.base.scene import scene_from_dict
+    from sph_server.solver.simulation import Simulation
+    from sph_server.surface.surface_tension import SurfaceTensionCSF
 
     dx = 5e-5
     sc = scene_from_dict({

@@ -37,7 +37,7 @@ if str(ROOT) not in sys.path:
 
 
 def make_scene(n_target: float):
-    from sph_server.scene import scene_from_dict
+    from sph_server.base.scene import scene_from_dict
 
     side = int(round(n_target ** (1 / 3)))
     dx = 1e-5
@@ -86,8 +86,8 @@ def peak_rss_bytes() -> int:
 
 
 def bench(n_target: float, steps: int) -> dict:
-    from sph_server.neighbours import build_cell_list
-    from sph_server.simulation import Simulation
+    from sph_server.base.neighbours import build_cell_list
+    from sph_server.solver.simulation import Simulation
 
     scene, side = make_scene(n_target)
     t0 = time.perf_counter()
@@ -124,7 +124,7 @@ def bench(n_target: float, steps: int) -> dict:
 def compile_time(cache_dir: str) -> float:
     """Seconds for scene set-up + first step of a tiny 3D case in a fresh interpreter."""
     code = ("import time; t=time.perf_counter(); import sys; sys.path.insert(0, %r);"
-            "from benchmarks.sph_step import make_scene; from sph_server.simulation import Simulation;"
+            "from benchmarks.sph_step import make_scene; from sph_server.solver.simulation import Simulation;"
             "s=Simulation.from_scene(make_scene(1000)[0]); s.step(); print(time.perf_counter()-t)"
             % str(ROOT))
     env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)

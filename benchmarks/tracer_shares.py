@@ -1,6 +1,6 @@
 """Several ray tracers for one server: tracing wall time against the number of clients K.
 
-One :class:`sph_server.coupling.ExchangeServer` (in this process, tcp://127.0.0.1, free port)
+One :class:`sph_server.run.coupling.ExchangeServer` (in this process, tcp://127.0.0.1, free port)
 serves the keyhole surface of ``benchmarks/raytrace.py`` (a cavity of aspect ratio 5 in a
 plate, ~200 000 triangles, iron table at 2500 K, 3 kW Gaussian beam, d = 300 µm, 10⁶ rays,
 up to 50 reflections) to K ``raytracer-client`` processes, which split its rays into S shares.
@@ -44,7 +44,7 @@ import numpy as np
 
 from protocol.messages import Intensity, Surface, decode, encode
 from protocol.stl import encode_stl
-from sph_server.coupling import ExchangeServer
+from sph_server.run.coupling import ExchangeServer
 
 try:
     from benchmarks.raytrace import keyhole_mesh

@@ -1,7 +1,7 @@
 """The weld step against the bare SPH step: one process, the same particles, a ratio.
 
 Runs a coupled weld scene (default ``scenes/quick_spot_weld.toml`` cut to ``--end``) through
-the runner's own exchange loop (``sph_server.runner.CoupledRun``) with the ray tracer called
+the runner's own exchange loop (``sph_server.run.runner.CoupledRun``) with the ray tracer called
 in-process (``tests.direct_exchange.DirectExchange``: the client's code, no sockets), and
 times the SPH side of every exchange interval after ``--warm`` s of simulated time: the steps with
 all the weld's physics (phase change, evaporation, recoil, surface tension, heating limit,
@@ -78,8 +78,8 @@ def step_temporaries(sim, steps: int = 3) -> int:
 
 
 def run_weld(scene_path: Path, out: Path, warm: float, profile: bool):
-    from sph_server.runner import CoupledRun
-    from sph_server.scene import load_scene
+    from sph_server.run.runner import CoupledRun
+    from sph_server.base.scene import load_scene
 
     scene = load_scene(scene_path)
     run = CoupledRun(scene, out)
@@ -137,7 +137,7 @@ def run_weld(scene_path: Path, out: Path, warm: float, profile: bool):
 
 
 def bare_step(scene, state: dict, steps: int):
-    from sph_server.simulation import Simulation
+    from sph_server.solver.simulation import Simulation
 
     sim = Simulation.from_state(scene, state)
     sim.heat_source_on = False

@@ -210,7 +210,7 @@ def _markdown_conduction(s):
          "Issue 13: `[solver] conduction = \"corrected\"` (default: mirror-image terms at free "
          "surfaces with the flux weight f, held walls showing the free field extrapolated "
          "through their value, pairs normalised by the second kernel moment; "
-         "`sph_server/heat_conduction.py`) against `\"cleary_monaghan\"` (the plain truncated "
+         "`sph_server/heat/heat_conduction.py`) against `\"cleary_monaghan\"` (the plain truncated "
          "sum, the solver before), and a second-order finite-volume solution on the same lattice "
          "(7/5-point fluxes, Heun steps of 0.1 dx²/α). Constant-property iron (k = 50 W/(m K), "
          "α = 7.65e-6 m²/s), h = 1.3 dx, Wendland C2. Cases and exact solutions: "
@@ -338,7 +338,7 @@ def part_rays(seeds):
 def part_recoil():
     from recoil_dt import case_intensity
 
-    from sph_server.materials import load_material
+    from sph_server.base.materials import load_material
 
     rows = []
     for I, dt, N, p1, qratio, pmean, pinc, Tinc, unconv in case_intensity(load_material("iron"), 1e-5):
@@ -364,9 +364,9 @@ def coupled_run(interval_ms, seed=None, fluid=None, scene_path=COUPLING_SCENE, f
 
     ``follow`` overrides ``coupling.source_follow`` ("beam" or "none"), ``end_s`` the end time,
     ``heating_fraction`` ``solver.heating_fraction``; ``interval_ms`` None keeps the scene's."""
-    from sph_server.keyhole_measures import measure_keyhole
-    from sph_server.runner import CoupledRun
-    from sph_server.scene import scene_from_dict
+    from sph_server.surface.keyhole_measures import measure_keyhole
+    from sph_server.run.runner import CoupledRun
+    from sph_server.base.scene import scene_from_dict
 
     doc = tomllib.loads(Path(scene_path).read_text())
     if interval_ms is None:
@@ -505,7 +505,7 @@ def _markdown_heating(s):
          "`scenes/quick_spot_weld.toml` (iron, 3 kW, 0.3 mm spot, dx = 50 µm, fluid, recoil, "
          f"surface tension, 9 200 particles) run to {ref['t_end_s'] * 1e3:g} ms at each "
          "heating fraction f (dt ≤ f · min(H_f, 100 K · c_s) / |dh/dt|max, "
-         "`sph_server/phase_change.py`), ray tracer in-process, against "
+         "`sph_server/heat/phase_change.py`), ray tracer in-process, against "
          f"f = {ref['heating_fraction']:g}; the last row is the default f with ray seed 1 "
          "instead of 0, i.e. the Monte-Carlo noise floor of every Δ. Depth: axial keyhole "
          "depth of the reconstructed surface at the exchange times. "
@@ -817,7 +817,7 @@ def markdown(store) -> str:
               "- Heat sources stay where the tracer put them for the interval and are re-deposited "
               "on the matter in their reach at every neighbour rebuild and deletion, following the "
               "beam to the first matter below when their receivers are gone "
-              "(`coupling.source_follow = \"beam\"`, `sph_server/heat_sources.py`; with the "
+              "(`coupling.source_follow = \"beam\"`, `sph_server/heat/heat_sources.py`; with the "
               "paper's per-particle sources an evaporated particle's power reached no one until "
               "the next exchange). deposited/absorbed = " + ratios + ": what is left is power "
               "absorbed on triangles with no matter beneath them (booked as `source_lost_J`).",
@@ -860,7 +860,7 @@ def _markdown_coupling_quick(s):
          "the times every run has a surface for (the first exchange is at t = 0). "
          + ("Sources follow the beam: re-deposited at each neighbour rebuild and moved along "
             "the beam to the first matter when their receivers are gone "
-            "(`sph_server/heat_sources.py`)." if follow == "beam" else
+            "(`sph_server/heat/heat_sources.py`)." if follow == "beam" else
             "Sources are the paper's: fixed on the particles chosen at the exchange.")
          + f" Load {s['machine']['load_avg_1min']}.",
          "",

@@ -4,14 +4,14 @@
                                                   server + K clients on loopback, one command
     keyhole plot DIR                              (re)draw the plots of a finished run
     keyhole sweep SWEEP.toml --out DIR [--scheduler ADDR] [--workers N]
-                                                  many runs on Dask (sph_server.sweep)
+                                                  many runs on Dask (sph_server.run.sweep)
     sph-server SCENE.toml --out DIR [--bind ADDR] run the SPH side; clients connect to it
     sph-server --replay DIR --out DIR2            serve recorded surfaces, record intensities
 
 ``keyhole run`` and ``sph-server SCENE`` take ``--resume`` (continue the run of this scene in
 DIR), ``--force`` (replace the run DIR holds) and ``--checkpoint-every SECONDS`` (wall-clock
 checkpoints; the scene's ``output.checkpoint_wall_s`` by default). A non-empty DIR that is
-not this run's is refused (``sph_server.output.RunFolder``).
+not this run's is refused (``sph_server.run.output.RunFolder``).
 
 With ``--announce`` the server writes one JSON object a line on stdout — ``listening``,
 ``progress`` and ``done`` events — which is how ``keyhole run`` learns the port it bound and
@@ -86,7 +86,7 @@ def server_main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     try:
         if args.replay:
-            from .coupling import replay
+            from .run.coupling import replay
 
             summary = replay(
                 args.replay, args.out, args.bind, allow_remote=args.allow_remote,
@@ -97,7 +97,7 @@ def server_main(argv: list[str] | None = None) -> int:
             )
             announce("done", steps=summary["steps"])
         else:
-            from .runner import run
+            from .run.runner import run
 
             summary = run(
                 args.scene, args.out, endpoint=args.bind, resume=args.resume, force=args.force,
@@ -140,7 +140,7 @@ def keyhole_main(argv: list[str] | None = None) -> int:
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     if args.command == "sweep":
-        from .sweep import SweepError, run_sweep
+        from .run.sweep import SweepError, run_sweep
 
         try:
             return run_sweep(args.sweep, args.out, scheduler=args.scheduler, workers=args.workers,
@@ -149,7 +149,7 @@ def keyhole_main(argv: list[str] | None = None) -> int:
             print(f"keyhole: error: {exc}", file=sys.stderr)
             return 2
     if args.command == "plot":
-        from .plots import plot_run
+        from .run.plots import plot_run
 
         for path in plot_run(args.dir):
             print(path)

@@ -1,7 +1,7 @@
-"""The ray tracer called in-process, in place of ``sph_server.coupling.ExchangeServer``.
+"""The ray tracer called in-process, in place of ``sph_server.run.coupling.ExchangeServer``.
 
 A copy of the idea of ``benchmarks/work_precision.py``'s ``DirectExchange`` for tests that
-drive ``sph_server.runner.CoupledRun`` without sockets: the surface goes through the same
+drive ``sph_server.run.runner.CoupledRun`` without sockets: the surface goes through the same
 path as in a real client (``raytracer_client.client_loop.trace_surface`` on a
 ``protocol.messages.Surface`` built from the server's binary STL bytes, with the session's
 welcome settings). The two-process path itself is tested in
@@ -25,7 +25,7 @@ class DirectExchange:
 
     Parameters
     ----------
-    run : sph_server.runner.CoupledRun — its ``welcome()`` gives the tracer settings and
+    run : sph_server.run.runner.CoupledRun — its ``welcome()`` gives the tracer settings and
         the optics (a constant absorptivity or a built-in table by name).
 
     Attributes
@@ -52,7 +52,7 @@ class DirectExchange:
     def exchange(self, step, t, stl, temperature, beam):
         from protocol.messages import Surface
         from raytracer_client.client_loop import trace_surface
-        from sph_server.coupling import ExchangeResult
+        from sph_server.run.coupling import ExchangeResult
 
         msg = Surface(session_id="direct", step=step, t=t, beam=beam, stl=stl,
                       temperature=np.asarray(temperature, dtype=np.float32))
@@ -64,11 +64,11 @@ class DirectExchange:
 
 
 def run_direct(scene, out_dir):
-    """Run ``scene`` (a ``sph_server.scene.Scene`` with ``[laser]``) into ``out_dir``.
+    """Run ``scene`` (a ``sph_server.base.scene.Scene`` with ``[laser]``) into ``out_dir``.
 
     Returns ``(summary dict, CoupledRun, DirectExchange)``; ``summary.json`` is written too.
     """
-    from sph_server.runner import CoupledRun
+    from sph_server.run.runner import CoupledRun
 
     run = CoupledRun(scene, out_dir)
     ex = DirectExchange(run)

@@ -7,7 +7,7 @@
 * :mod:`sph_server.run.summary` — ``summary.json``;
 * :mod:`sph_server.run.optics_table` — a user's optics CSV.
 
-``sph_server.runner.run`` wires a run to the exchange server.
+``sph_server.run.runner.run`` wires a run to the exchange server.
 """
 
 

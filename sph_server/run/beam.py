@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sph_server import particles as P
+from sph_server.base import particles as P
 from sph_server.run.optics_table import read_optics_csv
 from sph_server.terms.melt import box_bounds
 

@@ -30,15 +30,15 @@ from pathlib import Path
 
 import numpy as np
 
-from sph_server.heat_sources import triangle_centroids_areas
-from sph_server.output import (CHECKPOINT_NAME, RunFolder, WallClock, _atomic_write_text,
+from sph_server.heat.heat_sources import triangle_centroids_areas
+from sph_server.run.output import (CHECKPOINT_NAME, RunFolder, WallClock, _atomic_write_text,
                                frame_fields, resume_state, scene_identity, write_checkpoint,
                                write_pvd, write_resolved_scene, write_vtu)
 from sph_server.run.beam import BeamPath, welcome
 from sph_server.run.summary import exchange_summary, output_summary, total_enthalpy
 from sph_server.run.surface import BeamSurface
-from sph_server.simulation import Simulation
-from sph_server.symmetry import multiplicity, plane_axes
+from sph_server.solver.simulation import Simulation
+from sph_server.base.symmetry import multiplicity, plane_axes
 from sph_server.terms import coupled_scene
 from sph_server.terms.laser_heating import EnergyBook
 
@@ -82,7 +82,7 @@ class Run:
         self.full_factor = multiplicity(self.planes)
         self.cfg = scene.sections.get("coupling")
         if self.cfg is None:
-            from sph_server.scene import CouplingConfig
+            from sph_server.base.scene import CouplingConfig
 
             self.cfg = CouplingConfig()
         self.wall0 = time.perf_counter() if wall0 is None else wall0
@@ -187,7 +187,7 @@ class Run:
     # ------------------------------------------------------------------ the loop
     def run(self, server=None, on_progress=None) -> dict:
         """Every window to the end time; ``run.json`` says ``done`` or ``failed``.
-        ``server`` answers the surfaces (``sph_server.coupling.ExchangeServer``; None
+        ``server`` answers the surfaces (``sph_server.run.coupling.ExchangeServer``; None
         without a laser)."""
         try:
             summary = self._run(server, on_progress)
@@ -338,7 +338,7 @@ class Run:
         _atomic_write_text(self.out / "summary.json", json.dumps(summary, indent=2))
         self._final_particles()
         try:
-            from sph_server.plots import plot_run
+            from sph_server.run.plots import plot_run
 
             plot_run(self.out)
         except Exception as exc:  # a plot must never lose a finished run
@@ -417,7 +417,7 @@ def run_scene(scene_path, out_dir, resume: bool = False, *, force: bool = False,
     ----------
     scene_path : str or Path — scene TOML.
     out_dir : str or Path — created if needed; everything is written inside it. A folder
-        that holds another run is refused (:class:`~sph_server.output.RunFolder`).
+        that holds another run is refused (:class:`~sph_server.run.output.RunFolder`).
     resume : bool — continue the run of this scene in ``out_dir`` (bit for bit).
     force : bool — replace the run ``out_dir`` holds.
     checkpoint_wall_s : float, s — overrides ``output.checkpoint_wall_s``.
@@ -427,7 +427,7 @@ def run_scene(scene_path, out_dir, resume: bool = False, *, force: bool = False,
     dict — the run summary (also written as ``out_dir/summary.json``,
     ``sph_server.run.summary``).
     """
-    from sph_server.scene import load_scene
+    from sph_server.base.scene import load_scene
 
     wall0 = time.perf_counter()
     scene = load_scene(scene_path)

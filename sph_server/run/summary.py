@@ -40,7 +40,7 @@ def output_summary(run) -> dict:
     ``wall_time_s``, ``steps``, ``exchanges`` (0), ``particles_initial``,
     ``particles_evaporated`` (0), ``keyhole`` ([]), ``energy``, ``stability``, ``frames``,
     ``checkpoint``."""
-    from sph_server.output import CHECKPOINT_NAME
+    from sph_server.run.output import CHECKPOINT_NAME
 
     sim, scene = run.sim, run.scene
     st = sim.stats.as_dict()

@@ -1,14 +1,14 @@
 """The surface the ray tracer sees: detection, reconstruction, measures (paper §4, Fig. 2).
 
 1. surface detection near the beam (cover vector + scan cone, eqs. 11–12,
-   ``sph_server.surface_detection``), among the particles connected to the plate (spatter is
+   ``sph_server.surface.surface_detection``), among the particles connected to the plate (spatter is
    not its surface) and, for the paper's height field, visible from above;
 2. reconstruction: the paper's 2D Delaunay lifted in z, or marching cubes of the colour
-   function, which keeps undercuts (``sph_server.surface_reconstruction``); per-triangle
+   function, which keeps undercuts (``sph_server.surface.surface_reconstruction``); per-triangle
    temperature; with symmetry planes the particles and their mirror images together (the
    tracer sees the full body);
 3. keyhole depth along the beam axis, mouth radius and aspect ratio
-   (``sph_server.keyhole_measures``);
+   (``sph_server.surface.keyhole_measures``);
 4. with ``coupling.exchange_trigger_dx``: how far the surface under the beam has moved since
    the trace (:meth:`BeamSurface.motion_stop`).
 """
@@ -20,9 +20,9 @@ import math
 import numpy as np
 from numba import njit
 
-from sph_server.keyhole_measures import axial_depth, measure_keyhole
-from sph_server.surface_detection import detect_surface
-from sph_server.surface_reconstruction import reconstruct_delaunay, reconstruct_marching_cubes
+from sph_server.surface.keyhole_measures import axial_depth, measure_keyhole
+from sph_server.surface.surface_detection import detect_surface
+from sph_server.surface.surface_reconstruction import reconstruct_delaunay, reconstruct_marching_cubes
 
 
 @njit(cache=True)

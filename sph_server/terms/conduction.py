@@ -1,10 +1,10 @@
 """Heat conduction on the specific enthalpy (kind ``conduction``).
 
-Methods, ``[solver] conduction`` (formulas and sources: ``sph_server.heat_conduction``):
+Methods, ``[solver] conduction`` (formulas and sources: ``sph_server.heat.heat_conduction``):
 
 * ``cleary_monaghan`` — the pair sum of [CM99] eq. (4.5) as it is;
 * ``mirror`` — with the mirror terms of an insulated surface [RL96] and the extrapolated
-  wall temperatures (``sph_server.boundary.wall_temperatures``);
+  wall temperatures (``sph_server.fluid.boundary.wall_temperatures``);
 * ``corrected`` (default) — ``mirror`` plus the scalar normalisation of the corrective SPH
   Laplacian [CBC99];
 * ``none`` — ``[physics] heat_conduction = false``: dh has no conduction part.
@@ -12,14 +12,14 @@ Methods, ``[solver] conduction`` (formulas and sources: ``sph_server.heat_conduc
 The surface planes and the normalisation depend on positions and ``heat_bc`` only: they are
 kept while nothing moves and recomputed after every neighbour build, reordering and refresh
 (``sim._geometry_valid``).  With the melt on, the conduction sum runs inside the melt's pair
-loop (``sph_server.wcsph.fluid_rates``, one pass over the pairs); this term then only prepares
-its inputs.  Time-step limit ``diffusion`` (``sph_server.heat_conduction.diffusion_dt``).
+loop (``sph_server.fluid.wcsph.fluid_rates``, one pass over the pairs); this term then only prepares
+its inputs.  Time-step limit ``diffusion`` (``sph_server.heat.heat_conduction.diffusion_dt``).
 """
 
 from __future__ import annotations
 
-from sph_server.boundary import wall_temperatures
-from sph_server.heat_conduction import (diffusion_dt, heat_rates, laplacian_normalisation,
+from sph_server.fluid.boundary import wall_temperatures
+from sph_server.heat.heat_conduction import (diffusion_dt, heat_rates, laplacian_normalisation,
                                         surface_planes)
 from sph_server.terms import Field, TermBase, term
 
@@ -35,7 +35,7 @@ class Conduction(TermBase):
 
     def __init__(self, scene, sim):
         if not sim.has_thermal:
-            from sph_server.integrator import SolverError
+            from sph_server.solver.integrator import SolverError
 
             raise SolverError(f"{scene.path}: physics.heat_conduction needs a material")
         self.method = scene.solver.conduction

@@ -2,7 +2,7 @@
 
 * ``elastic`` — solid particles (kind 0, phase solid) move as a thermo-elastic SPH solid:
   Hooke's law with the Jaumann rate, thermal strain and the artificial stress [GMS01]
-  (``sph_server.elastic_solid``: formulas and sources); the melt sees them as moving Adami
+  (``sph_server.solid.elastic_solid``: formulas and sources); the melt sees them as moving Adami
   walls and they take the reaction pair by pair.  Its integrated state (the deviatoric stress
   ``S``, its stress-free ``rho_free``, ``T_free``) lives beside x, v, rho in the Simulation,
   which integrates it (and, with ``[solver] solid_substeps``, in substeps:
@@ -20,8 +20,8 @@ import math
 
 import numpy as np
 
-from sph_server.elastic_solid import PAIRS_ALL, PAIRS_COUPLING, solid_rates
-from sph_server.integrator import max_speed_accel
+from sph_server.solid.elastic_solid import PAIRS_ALL, PAIRS_COUPLING, solid_rates
+from sph_server.solver.integrator import max_speed_accel
 from sph_server.terms import Field, TermBase, term
 
 _EMPTY1 = np.empty(0, dtype=np.float64)

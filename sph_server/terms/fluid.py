@@ -2,9 +2,9 @@
 
 Continuity, momentum (Tait pressure, Monaghan's artificial viscosity, Morris' laminar
 viscosity, gravity) and delta-SPH density diffusion in one pair loop
-(``sph_server.wcsph.fluid_rates``: formulas and sources in its module docstring), with the
+(``sph_server.fluid.wcsph.fluid_rates``: formulas and sources in its module docstring), with the
 boundary particles' pressure, density and velocity extrapolated from the melt as in
-[Adami12] (``sph_server.boundary``).  With heat conduction on, the conduction sum runs in
+[Adami12] (``sph_server.fluid.boundary``).  With heat conduction on, the conduction sum runs in
 the same pair loop (``sph_server.terms.conduction``).  With an elastic solid the melt sees
 the solid as moving Adami walls: the solid's own elastic pressure stays in ``p`` for the
 solid rows, the walls' Adami pressure goes to ``sim.p_wall``.
@@ -22,10 +22,10 @@ import math
 
 import numpy as np
 
-from sph_server.boundary import boundary_rows_near_liquid, extrapolate_boundary_rows
-from sph_server.integrator import SERIAL_BELOW_ROWS, max_speed_accel, serial_below
+from sph_server.fluid.boundary import boundary_rows_near_liquid, extrapolate_boundary_rows
+from sph_server.solver.integrator import SERIAL_BELOW_ROWS, max_speed_accel, serial_below
 from sph_server.terms import Field, TermBase, term
-from sph_server.wcsph import fluid_rates, tait_pressures
+from sph_server.fluid.wcsph import fluid_rates, tait_pressures
 
 _EMPTY1 = np.empty(0, dtype=np.float64)
 _EMPTY_I8 = np.empty(0, dtype=np.int8)

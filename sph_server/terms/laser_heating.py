@@ -1,5 +1,5 @@
 """Laser heating: the ray tracer's absorbed power as heat sources on the particles (kind
-``laser_heating``; paper §4.1, eqs. 8–10, ``sph_server.heat_sources``).
+``laser_heating``; paper §4.1, eqs. 8–10, ``sph_server.heat.heat_sources``).
 
 * ``ray_traced`` (a scene with ``[laser]``): :class:`LaserHeating` owns the heat sources of
   the current exchange window (triangle centroids, areas, absorbed intensities), deposits
@@ -25,15 +25,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sph_server import particles as P
-from sph_server.heat_sources import deposit
-from sph_server.symmetry import full_body_images, multiplicity, plane_axes
+from sph_server.base import particles as P
+from sph_server.heat.heat_sources import deposit
+from sph_server.base.symmetry import full_body_images, multiplicity, plane_axes
 from sph_server.terms import Field, TermBase, term
 
 
 @dataclass
 class EnergyBook:
-    """Energies in J, accumulated over the run (``sph_server.runner`` module docstring)."""
+    """Energies in J, accumulated over the run (``sph_server.run.runner`` module docstring)."""
 
     laser_J: float = 0.0
     absorbed_J: float = 0.0
@@ -88,7 +88,7 @@ class LaserHeating(HeldHeatSource):
 
     def __init__(self, scene, sim):
         super().__init__(scene, sim)
-        from sph_server.scene import CouplingConfig
+        from sph_server.base.scene import CouplingConfig
 
         self.cfg = scene.sections.get("coupling") or CouplingConfig()
         self.sym_axes = plane_axes(self.planes)

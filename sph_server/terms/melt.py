@@ -4,22 +4,22 @@
   all of H_v, the paper's §2.1 as written) or ``enthalpy_mass_flux`` (``[physics]
   evaporation = "mass_flux"``: the vapour mass leaves every particle in the evaporation
   range after each step) — T, phase and transitions from the enthalpy after every step,
-  with the evaporated mass and energy booked (``sph_server.phase_change.PhaseChangeStep``,
-  ``sph_server.phase_change``); ``none``.
+  with the evaporated mass and energy booked (``sph_server.heat.phase_change.PhaseChangeStep``,
+  ``sph_server.heat.phase_change``); ``none``.
 * kind ``ejection``: ``bounding_box`` — spatter beyond the scene's boxes (widened by 20 dx)
-  is deleted and its mass and enthalpy booked (``sph_server.ejection.EjectionLimit``);
+  is deleted and its mass and enthalpy booked (``sph_server.heat.ejection.EjectionLimit``);
   on in exchange-window runs with a melt; ``none``.
 * kind ``heating_limit``: ``latent_fraction`` — dt ≤ f · min(H_f, 100 K c_s) / |dh/dt|max
-  (``sph_server.phase_change.HeatingLimit``), on with a laser or phase change; ``none``.
+  (``sph_server.heat.phase_change.HeatingLimit``), on with a laser or phase change; ``none``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from sph_server.ejection import EjectionLimit
-from sph_server.phase_change import HeatingLimit, PhaseChangeStep
-from sph_server.symmetry import plane_axes
+from sph_server.heat.ejection import EjectionLimit
+from sph_server.heat.phase_change import HeatingLimit, PhaseChangeStep
+from sph_server.base.symmetry import plane_axes
 from sph_server.terms import TermBase, term
 
 
@@ -92,7 +92,7 @@ term("ejection", "none")(lambda scene, sim: None)
 
 @term("heating_limit", "latent_fraction")
 class LatentHeatingLimit(HeatingLimit, TermBase):
-    """The ``heating`` time-step limit (``sph_server.phase_change.HeatingLimit``)."""
+    """The ``heating`` time-step limit (``sph_server.heat.phase_change.HeatingLimit``)."""
 
     def __init__(self, scene, sim):
         ph = scene.physics

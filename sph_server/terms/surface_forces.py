@@ -1,19 +1,19 @@
 """Forces on the melt's surface: recoil pressure (paper §2.2) and surface tension (§2).
 
 * kind ``recoil``: ``chen_wang_increment`` (Δt-consistent Q_s) or ``chen_wang_eq4`` (the
-  paper's eq. 4 as written) — ``sph_server.recoil.RecoilPressure`` (eqs. 2–5, [CW]);
+  paper's eq. 4 as written) — ``sph_server.surface.recoil.RecoilPressure`` (eqs. 2–5, [CW]);
   ``none``.
 * kind ``surface_tension``: ``csf`` (CSF curvature force with σ(T) [Brackbill92, Morris00]),
   ``csf_marangoni`` (with the thermocapillary force along the surface, summed in the same
-  pair loop) — ``sph_server.surface_tension.SurfaceTensionCSF``; ``none``.
+  pair loop) — ``sph_server.surface.surface_tension.SurfaceTensionCSF``; ``none``.
 """
 
 from __future__ import annotations
 
 import math
 
-from sph_server.recoil import RecoilPressure
-from sph_server.surface_tension import SurfaceTensionCSF
+from sph_server.surface.recoil import RecoilPressure
+from sph_server.surface.surface_tension import SurfaceTensionCSF
 from sph_server.terms import Field, TermBase, term
 
 
@@ -26,7 +26,7 @@ class Recoil(RecoilPressure, TermBase):
               Field("T_surface", "(n,)", "K"))
 
     def __init__(self, scene, sim):
-        from sph_server.scene import CouplingConfig
+        from sph_server.base.scene import CouplingConfig
 
         ph = scene.physics
         cfg = scene.sections.get("coupling") or CouplingConfig()

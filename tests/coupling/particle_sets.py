@@ -2,7 +2,7 @@
 
 The neighbour list follows ``docs/internals.md``: ``nbr_start (n+1,) int64``,
 ``nbr_idx (nnz,) int32``, all ``j != i`` with ``|x_i - x_j| < r``. It is built here with
-scipy's cKDTree so these tests do not depend on ``sph_server.neighbours``.
+scipy's cKDTree so these tests do not depend on ``sph_server.base.neighbours``.
 """
 
 import numpy as np

@@ -1,8 +1,8 @@
-"""Keyhole depth along the beam axis (sph_server.keyhole_measures.axial_depth)."""
+"""Keyhole depth along the beam axis (sph_server.surface.keyhole_measures.axial_depth)."""
 
 import numpy as np
 
-from sph_server.keyhole_measures import axial_depth, keyhole_depth
+from sph_server.surface.keyhole_measures import axial_depth, keyhole_depth
 
 
 def _crater(depth, radius=4e-4, n=30, z0=0.0):
@@ -43,7 +43,7 @@ def test_no_hit_gives_zero_and_empty_mesh():
 
 
 def test_runner_height_field_drops_particles_with_matter_above():
-    from sph_server.runner import _visible_from_above
+    from sph_server.run.runner import _visible_from_above
 
     dx = 1.0
     # a column of 3 particles and a lone one beside it; the lone one and the column's top are

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sph_server.heat_sources import (accumulate_sources, deposit,
+from sph_server.heat.heat_sources import (accumulate_sources, deposit,
                                      triangle_centroids_areas)
 
 
@@ -145,7 +145,7 @@ def test_marching_cubes_mesh_needs_min_reach():
     """Documented pitfall: a marching-cubes mesh lies dx/2 outside the particle centres with
     triangles smaller than dx, so the paper's reach 2 r_s finds nobody and all power is
     booked lost; with min_reach = 1.5 dx every watt reaches the top layers."""
-    from sph_server.surface_reconstruction import reconstruct_marching_cubes
+    from sph_server.surface.surface_reconstruction import reconstruct_marching_cubes
 
     from .particle_sets import lattice
 

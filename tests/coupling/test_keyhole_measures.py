@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from sph_server.keyhole_measures import keyhole_depth, measure_keyhole, opening_radius
-from sph_server.surface_reconstruction import reconstruct_marching_cubes
+from sph_server.surface.keyhole_measures import keyhole_depth, measure_keyhole, opening_radius
+from sph_server.surface.surface_reconstruction import reconstruct_marching_cubes
 
 from .particle_sets import lattice
 

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from sph_server.runner import CoupledRun
-from sph_server.scene import scene_from_dict
+from sph_server.run.runner import CoupledRun
+from sph_server.base.scene import scene_from_dict
 from tests.stiff.test_extreme_cases import plate_doc
 
 DX = 20e-6

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from sph_server.surface_detection import detect_surface, detect_surface_kernel
+from sph_server.surface.surface_detection import detect_surface, detect_surface_kernel
 
 from .particle_sets import csr_neighbours, lattice, lattice_exposure
 

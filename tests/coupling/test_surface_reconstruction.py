@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from sph_server.surface_detection import detect_surface
-from sph_server.kernels import CUBIC_SPLINE, WENDLAND_C2, kernel_sigma, kernel_w
-from sph_server.surface_reconstruction import (colour_on_grid, reconstruct_delaunay,
+from sph_server.surface.surface_detection import detect_surface
+from sph_server.base.kernels import CUBIC_SPLINE, WENDLAND_C2, kernel_sigma, kernel_w
+from sph_server.surface.surface_reconstruction import (colour_on_grid, reconstruct_delaunay,
                                                reconstruct_marching_cubes, shepard_at_points)
 
 from .particle_sets import csr_neighbours, lattice
@@ -189,7 +189,7 @@ def test_colour_kernel_partition_of_unity_and_py_func(dim):
 @pytest.mark.parametrize("kernel", [CUBIC_SPLINE, WENDLAND_C2], ids=["cubic_spline", "wendland_c2"])
 def test_colour_and_shepard_use_the_solvers_kernel(kernel):
     """The colour function (1) and the Shepard values (2) are sums of the solver's kernel
-    (sph_server.kernels, ``sim.kernel``), checked against the sum written out per node."""
+    (sph_server.base.kernels, ``sim.kernel``), checked against the sum written out per node."""
     rng = np.random.default_rng(3)
     x = rng.uniform(0.0, 6 * DX, size=(200, 3))
     vol = rng.uniform(0.5, 1.5, size=200) * DX ** 3

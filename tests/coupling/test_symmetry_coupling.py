@@ -5,9 +5,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sph_server.runner import CoupledRun
-from sph_server.scene import load_scene
-from sph_server.symmetry import full_body_images
+from sph_server.run.runner import CoupledRun
+from sph_server.base.scene import load_scene
+from sph_server.base.symmetry import full_body_images
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sph_server.output import read_checkpoint
+from sph_server.run.output import read_checkpoint
 
 from .helpers import kill_all, start_client, start_server
 

@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sph_server.runner import CoupledRun
-from sph_server.scene import scene_from_dict
+from sph_server.run.runner import CoupledRun
+from sph_server.base.scene import scene_from_dict
 from tests.direct_exchange import DirectExchange
 
 SCENE = Path(__file__).resolve().parents[1] / "data" / "e2e_spot_weld.toml"

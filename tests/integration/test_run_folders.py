@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sph_server.output import CheckpointError, RunFolderError, read_checkpoint
+from sph_server.run.output import CheckpointError, RunFolderError, read_checkpoint
 from sph_server.run import run_scene
 
 from .helpers import ENV, kill_all
@@ -218,7 +218,7 @@ def test_a_server_killed_mid_run_resumes_from_its_wall_clock_checkpoint_bit_for_
 def test_a_checkpoint_that_does_not_fit_the_scene_is_named(tmp_path):
     """A checkpoint with a valid checksum that lacks part of the state (an older writer, a
     hand-made file): a CheckpointError naming the file, not a bare KeyError."""
-    from sph_server.output import _checksum
+    from sph_server.run.output import _checksum
 
     scene = _scene(tmp_path, "a.toml")
     out = tmp_path / "out"

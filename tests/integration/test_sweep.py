@@ -21,7 +21,7 @@ import psutil
 import pytest
 
 from sph_server.cli import keyhole_main
-from sph_server.sweep import (SweepError, apply_override, load_sweep, row_from_summary,
+from sph_server.run.sweep import (SweepError, apply_override, load_sweep, row_from_summary,
                               toml_dumps)
 
 from .helpers import ENV
@@ -137,7 +137,7 @@ def test_overrides_reach_list_items_and_relative_paths_stay_relative_to_the_base
 
 
 def test_a_folder_of_another_sweep_is_refused(tmp_path):
-    from sph_server.sweep import prepare
+    from sph_server.run.sweep import prepare
 
     out = tmp_path / "out"
     first = load_sweep(_sweep_file(tmp_path, '[grid]\n"laser.power_W" = [1000.0, 2000.0]\n'))
@@ -288,7 +288,7 @@ def test_ctrl_c_then_rerun_resumes_the_point_from_its_checkpoint(tmp_path):
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("cores_per_point", [1, 2])
 def test_local_cluster_has_one_single_threaded_worker_per_cores_per_point(cores_per_point):
-    from sph_server.sweep import connect
+    from sph_server.run.sweep import connect
 
     cores = len(os.sched_getaffinity(0))
     client, cluster = connect(None, None, cores_per_point)

@@ -33,7 +33,7 @@ import zmq
 from protocol.messages import Error, Hello, Intensity, Surface, Welcome, decode, encode
 from protocol.stl import encode_stl
 from raytracer_client.client_loop import TracerSettings, optics_from_welcome, run_client, trace_surface
-from sph_server.coupling import CouplingError, ExchangeServer
+from sph_server.run.coupling import CouplingError, ExchangeServer
 from tests.integration.helpers import ENV, crater_mesh
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]

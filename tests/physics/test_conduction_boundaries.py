@@ -47,9 +47,9 @@ import pytest
 from scipy.integrate import quad
 from scipy.special import erf
 
-from sph_server.enthalpy import enthalpy_from_temperature
-from sph_server.scene import scene_from_dict
-from sph_server.simulation import Simulation
+from sph_server.heat.enthalpy import enthalpy_from_temperature
+from sph_server.base.scene import scene_from_dict
+from sph_server.solver.simulation import Simulation
 
 ROOT = Path(__file__).resolve().parents[2]
 MATERIAL = str(ROOT / "scenes" / "materials" / "iron_constant_k.toml")
@@ -255,7 +255,7 @@ def sph_laplacian_moments(conduction="corrected", h_over_dx=1.3):
     that polynomial in units of its coefficient: 0 for a consistent second derivative on
     x2 and z2, and on the fourth powers ``C dx^2 grad^4`` of their truncation (x4: 24 C,
     x2y2 and x2z2: 8 C for an isotropic error; FV: x4 2, x2y2 and x2z2 0)."""
-    from sph_server.heat_conduction import heat_rates
+    from sph_server.heat.heat_conduction import heat_rates
 
     dx = 1.0e-5
     sim = Simulation.from_scene(scene_from_dict({

@@ -25,14 +25,14 @@ import numpy as np
 import pytest
 
 import sph_server
-from sph_server import particles as P
-from sph_server.elastic_solid import ElasticSolid, elastic_moduli
-from sph_server.enthalpy import h_liquidus, thermo_params
-from sph_server.materials import load_material
-from sph_server.phase_change import PhaseChangeStep
-from sph_server.scene import SceneError, scene_from_dict
-from sph_server.simulation import Simulation
-from sph_server.wcsph import tait_pressure
+from sph_server.base import particles as P
+from sph_server.solid.elastic_solid import ElasticSolid, elastic_moduli
+from sph_server.heat.enthalpy import h_liquidus, thermo_params
+from sph_server.base.materials import load_material
+from sph_server.heat.phase_change import PhaseChangeStep
+from sph_server.base.scene import SceneError, scene_from_dict
+from sph_server.solver.simulation import Simulation
+from sph_server.fluid.wcsph import tait_pressure
 
 IRON = load_material("iron")
 DX = 1e-3
@@ -302,7 +302,7 @@ def test_shipped_expansion_scene(tmp_path):
     import meshio
 
     from sph_server.run import run_scene
-    from sph_server.scene import load_scene
+    from sph_server.base.scene import load_scene
 
     path = Path(__file__).resolve().parents[2] / "scenes" / "thermal_expansion_block.toml"
     sc = load_scene(path)
@@ -329,7 +329,7 @@ def test_shipped_expansion_scene(tmp_path):
 
 def test_von_mises_of_pure_shear_and_uniaxial_stress():
     """sqrt(3/2 S:S): pure shear tau -> sqrt(3) tau; uniaxial s -> s."""
-    from sph_server.output import von_mises
+    from sph_server.run.output import von_mises
 
     tau, s_ax = 2.0e6, 5.0e6
     shear = np.zeros((1, 3, 3))

@@ -1,4 +1,4 @@
-"""Thermo-elastic solid SPH (sph_server.elastic_solid) against analytic answers.
+"""Thermo-elastic solid SPH (sph_server.solid.elastic_solid) against analytic answers.
 
 * free thermal expansion of a heated 2D block (plane stress): strain = alpha dT in x and y,
   stress free afterwards;
@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from sph_server.elastic_solid import ElasticSolid, elastic_moduli
+from sph_server.solid.elastic_solid import ElasticSolid, elastic_moduli
 
 E, NU, RHO, DX = 200e9, 0.3, 7800.0, 1e-3
 
@@ -100,7 +100,7 @@ def test_tensile_part_matches_eigh():
     against numpy's eigh: random symmetric 2x2 / 3x3 stresses of every sign pattern, and
     double / triple eigenvalues, to 1e-9 of the matrix's scale (measured ~1e-15 off the
     degenerate cases)."""
-    from sph_server.elastic_solid import _tensile_part
+    from sph_server.solid.elastic_solid import _tensile_part
 
     rng = np.random.default_rng(7)
     cases = []

@@ -23,11 +23,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sph_server import particles as P
-from sph_server.enthalpy import h_liquidus, thermo_params
-from sph_server.phase_change import PhaseChangeStep
-from sph_server.scene import SceneError
-from sph_server.simulation import Simulation
+from sph_server.base import particles as P
+from sph_server.heat.enthalpy import h_liquidus, thermo_params
+from sph_server.heat.phase_change import PhaseChangeStep
+from sph_server.base.scene import SceneError
+from sph_server.solver.simulation import Simulation
 
 from tests.physics.test_elastic_in_simulation import DX, IRON, one_thread, scene, solid_box  # noqa: F401
 

@@ -1,12 +1,12 @@
-"""sph_server.enthalpy: h <-> T through every range of paper Fig. 1."""
+"""sph_server.heat.enthalpy: h <-> T through every range of paper Fig. 1."""
 
 import dataclasses
 
 import numpy as np
 import pytest
 
-from sph_server import enthalpy as en
-from sph_server.materials import load_material
+from sph_server.heat import enthalpy as en
+from sph_server.base.materials import load_material
 
 
 def _materials():

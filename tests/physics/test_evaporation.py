@@ -1,4 +1,4 @@
-"""Evaporation by the vapour mass flux (issue 11, item 3; sph_server.phase_change.evaporate_mass).
+"""Evaporation by the vapour mass flux (issue 11, item 3; sph_server.heat.phase_change.evaporate_mass).
 
 The Chen–Wang closure behind eq. 2 sends the vapour mass flux ṁ = Q_s/(A H_v) away: with
 ``[physics] evaporation = "mass_flux"`` that mass leaves the particle with its latent heat, and
@@ -11,12 +11,12 @@ import numba
 import numpy as np
 import pytest
 
-from sph_server import enthalpy as en
-from sph_server.heat_sources import deposit
-from sph_server.materials import load_material
-from sph_server.phase_change import MIN_VOLUME_FRACTION, HeatingLimit, PhaseChangeStep, evaporate_mass
-from sph_server.scene import scene_from_dict
-from sph_server.simulation import Simulation
+from sph_server.heat import enthalpy as en
+from sph_server.heat.heat_sources import deposit
+from sph_server.base.materials import load_material
+from sph_server.heat.phase_change import MIN_VOLUME_FRACTION, HeatingLimit, PhaseChangeStep, evaporate_mass
+from sph_server.base.scene import scene_from_dict
+from sph_server.solver.simulation import Simulation
 
 
 def _block(dx, nx, nz, evaporation="mass_flux", T0=300.0):

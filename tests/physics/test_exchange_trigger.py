@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sph_server.scene import SceneError, scene_from_dict
+from sph_server.base.scene import SceneError, scene_from_dict
 from tests.direct_exchange import run_direct
 from tests.stiff.test_extreme_cases import plate_doc
 

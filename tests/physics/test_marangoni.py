@@ -1,4 +1,4 @@
-"""Marangoni (thermocapillary) force of sph_server.surface_tension.
+"""Marangoni (thermocapillary) force of sph_server.surface.surface_tension.
 
 A liquid layer of depth H on a no-slip wall, between two side walls, with an imposed
 temperature T = T0 + G (x - L/2) and sigma(T) = sigma_m + dsigma_dT (T - T0): the surface
@@ -20,9 +20,9 @@ import math
 import numpy as np
 import pytest
 
-from sph_server.scene import scene_from_dict
-from sph_server.simulation import Simulation
-from sph_server.surface_tension import SurfaceTensionCSF
+from sph_server.base.scene import scene_from_dict
+from sph_server.solver.simulation import Simulation
+from sph_server.surface.surface_tension import SurfaceTensionCSF
 
 H = 1.0e-3
 L = 6.0 * H

@@ -1,11 +1,11 @@
-"""sph_server.materials: shipped data, strict loading of user TOML files."""
+"""sph_server.base.materials: shipped data, strict loading of user TOML files."""
 
 import math
 from pathlib import Path
 
 import pytest
 
-from sph_server.materials import DATA_DIR, MaterialError, load_material
+from sph_server.base.materials import DATA_DIR, MaterialError, load_material
 
 REQUIRED = ("rho_s", "rho_l", "c_s", "c_l", "k_s", "k_l", "T_solidus", "T_liquidus", "T_vap",
             "H_f", "H_v", "m_v", "sigma_m", "dsigma_dT", "mu_l", "E", "nu", "alpha_lin")
@@ -115,8 +115,8 @@ def test_material_is_frozen_hashable_and_picklable():
 
 def test_missing_or_broken_files_name_the_file(tmp_path):
     """A material or scene file that is missing or not TOML is an error naming that file
-    (one reader, sph_server.toml_files.read_toml, for both)."""
-    from sph_server.scene import SceneError, load_scene
+    (one reader, sph_server.base.toml_files.read_toml, for both)."""
+    from sph_server.base.scene import SceneError, load_scene
 
     missing = tmp_path / "nope.toml"
     broken = tmp_path / "broken.toml"

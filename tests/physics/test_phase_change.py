@@ -1,4 +1,4 @@
-"""sph_server.phase_change: transitions, deletion booking, energy conservation, Stefan melting."""
+"""sph_server.heat.phase_change: transitions, deletion booking, energy conservation, Stefan melting."""
 
 import dataclasses
 import math
@@ -9,10 +9,10 @@ from numba import njit
 from scipy.optimize import brentq
 from scipy.special import erf, erfc
 
-from sph_server import enthalpy as en
-from sph_server.materials import load_material
-from sph_server.particles import KIND_WALL
-from sph_server.phase_change import apply_phase_change
+from sph_server.heat import enthalpy as en
+from sph_server.base.materials import load_material
+from sph_server.base.particles import KIND_WALL
+from sph_server.heat.phase_change import apply_phase_change
 
 
 def _arrays(h, material=None, kind=None, phase=None):

@@ -1,4 +1,4 @@
-"""sph_server.recoil: eq. 5 root against an independent bracketed root, reference table,
+"""sph_server.surface.recoil: eq. 5 root against an independent bracketed root, reference table,
 existence threshold, extreme inputs, eq. 4 and its Δt dependence."""
 
 import math
@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq, minimize_scalar
 
-from sph_server import enthalpy as en
-from sph_server.materials import load_material
-from sph_server.recoil import (K_B, P_ATM, evaporation_power, existence_threshold,
+from sph_server.heat import enthalpy as en
+from sph_server.base.materials import load_material
+from sph_server.surface.recoil import (K_B, P_ATM, evaporation_power, existence_threshold,
                                recoil_params, surface_state, surface_state_kernel)
 
 FE, AL = load_material("iron"), load_material("aluminium")
@@ -191,7 +191,7 @@ def test_eq4_returns_the_accumulated_excess():
 def test_safeguard_needed_where_plain_newton_from_T_v_fails():
     """Issue 5: plain Newton (eqs. 6-7) from T_v leaves T > 0 at q >= 3e10 W/m² for iron;
     the safeguarded solver still returns the bracketed root."""
-    from sph_server.recoil import eq5
+    from sph_server.surface.recoil import eq5
     rp = recoil_params(FE, P_ATM)
     for q in (3e10, 1e11, 1e12):
         b = rp[3] * q

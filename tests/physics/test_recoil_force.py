@@ -1,14 +1,14 @@
-"""Recoil pressure as a force (sph_server.recoil) against the contract surface_state."""
+"""Recoil pressure as a force (sph_server.surface.recoil) against the contract surface_state."""
 
 import numpy as np
 import pytest
 
-from sph_server.enthalpy import H_EV0, H_V, thermo_params_table
-from sph_server.materials import load_material
-from sph_server.recoil import RecoilPressure, surface_state
-from sph_server.scene import scene_from_dict
-from sph_server.simulation import Simulation
-from sph_server.surface_detection import detect_surface
+from sph_server.heat.enthalpy import H_EV0, H_V, thermo_params_table
+from sph_server.base.materials import load_material
+from sph_server.surface.recoil import RecoilPressure, surface_state
+from sph_server.base.scene import scene_from_dict
+from sph_server.solver.simulation import Simulation
+from sph_server.surface.surface_detection import detect_surface
 from sph_server.terms import Rates
 
 DX = 25e-6
@@ -181,7 +181,7 @@ def test_spot_area_spreads_each_particles_force_over_the_spot():
 
 
 def test_spot_area_needs_the_laser():
-    from sph_server.scene import SceneError
+    from sph_server.base.scene import SceneError
     doc = {"name": "x", "dim": 3, "end_time": 1e-3, "material": "iron",
            "physics": {"heat_conduction": True, "phase_change": True, "recoil": True,
                        "recoil_area": "spot"},

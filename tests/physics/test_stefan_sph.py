@@ -3,8 +3,8 @@
 A semi-infinite iron solid at its melting point T_m is melted by a wall held at
 T_w = T_m + ΔT (``scenes/stefan_1d.toml``: a quasi-1D 2D strip, heat conduction and phase
 change on, fluid off, so the particles stay put and only the enthalpy evolves). The scene runs
-through the coupled runner (``sph_server.runner.CoupledRun``, no laser), which applies
-``sph_server.phase_change.PhaseChangeStep`` after every SPH step, as a real run does.
+through the coupled runner (``sph_server.run.runner.CoupledRun``, no laser), which applies
+``sph_server.heat.phase_change.PhaseChangeStep`` after every SPH step, as a real run does.
 
 Exact one-phase solution (Neumann; Carslaw & Jaeger 1959, sect. 11.2, with the solid at T_m):
 
@@ -31,10 +31,10 @@ import numpy as np
 import pytest
 from scipy.special import erf
 
-from sph_server import enthalpy as en
-from sph_server import particles as P
-from sph_server.runner import CoupledRun
-from sph_server.scene import scene_from_dict
+from sph_server.heat import enthalpy as en
+from sph_server.base import particles as P
+from sph_server.run.runner import CoupledRun
+from sph_server.base.scene import scene_from_dict
 from tests.physics.test_phase_change import neumann_lambda
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -1,4 +1,4 @@
-"""CSF surface tension (sph_server.surface_tension) against analytic references.
+"""CSF surface tension (sph_server.surface.surface_tension) against analytic references.
 
 * curvature of a disc (2D) and a ball (3D) of particles: kappa = 1/R and 2/R;
 * static 2D drop: pressure jump against Laplace, dp = sigma / R;
@@ -16,13 +16,13 @@ import math
 import numpy as np
 import pytest
 
-from sph_server import particles as P
-from sph_server.neighbours import build_cell_list
-from sph_server.scene import scene_from_dict
-from sph_server.simulation import Simulation
-from sph_server.surface_tension import (SurfaceTensionCSF, colour_gradient,
+from sph_server.base import particles as P
+from sph_server.base.neighbours import build_cell_list
+from sph_server.base.scene import scene_from_dict
+from sph_server.solver.simulation import Simulation
+from sph_server.surface.surface_tension import (SurfaceTensionCSF, colour_gradient,
                                         surface_curvature, surface_tension_coefficient)
-from sph_server.kernels import kernel_sigma, WENDLAND_C2
+from sph_server.base.kernels import kernel_sigma, WENDLAND_C2
 
 RHO, SIGMA, R = 1000.0, 1.0, 1.0e-3
 
@@ -102,7 +102,7 @@ def test_sigma_of_T_linear_and_clipped():
 
 
 def test_from_material_uses_iron_data():
-    from sph_server.materials import load_material
+    from sph_server.base.materials import load_material
 
     fe = load_material("iron")
     st = SurfaceTensionCSF.from_material(fe, marangoni=True)
@@ -222,7 +222,7 @@ def test_two_particle_drop_has_no_curvature_and_stays_finite(seed):
     """A drop of two particles (seen in the spot weld at 0.85 ms: melt that ran off the plate)
     gives a rank-deficient tangent moment matrix whose entries are rounding noise of either
     sign; its curvature is not resolved and must be 0, not 0/0 = NaN."""
-    from sph_server.surface_tension import csf_accelerations, surface_curvature
+    from sph_server.surface.surface_tension import csf_accelerations, surface_curvature
 
     h = 6.5e-5
     rng = np.random.default_rng(seed)

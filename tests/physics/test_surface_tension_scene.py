@@ -1,10 +1,10 @@
-"""`[physics] surface_tension = true` wires the CSF term into a run (sph_server.runner)."""
+"""`[physics] surface_tension = true` wires the CSF term into a run (sph_server.run.runner)."""
 
 import numpy as np
 
-from sph_server.runner import CoupledRun
-from sph_server.scene import scene_from_dict
-from sph_server.surface_tension import SurfaceTensionCSF
+from sph_server.run.runner import CoupledRun
+from sph_server.base.scene import scene_from_dict
+from sph_server.surface.surface_tension import SurfaceTensionCSF
 
 DX = 2e-5
 

@@ -204,7 +204,7 @@ def test_a_displaced_client_ends_normally_and_does_not_displace_its_successor():
     """The displaced client heard no more heartbeats, took the server for silent, said hello
     again and displaced its successor, which did the same (ping-pong); at the end the loser
     exited 2 after its reconnects failed."""
-    from sph_server.coupling import ExchangeServer
+    from sph_server.run.coupling import ExchangeServer
 
     welcome = {"scene": "displace", "material": "iron", "beam": {}, "tracer": GOOD_TRACER,
                "optics": {"kind": "constant", "absorptivity": 0.5}}

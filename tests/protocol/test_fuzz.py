@@ -39,7 +39,7 @@ from protocol.messages import (
 )
 from protocol.stl import encode_stl
 from protocol.transport import _looks_like
-from sph_server.coupling import ExchangeServer
+from sph_server.run.coupling import ExchangeServer
 
 WELCOME = {"scene": "fuzz", "material": "iron", "optics": {"kind": "constant", "absorptivity": 0.5},
            "beam": {}, "tracer": {"n_rays": 1}}

@@ -31,7 +31,7 @@ from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, pr
 
 from protocol.messages import Bye, Error, Hello, Intensity, Surface, Welcome, decode, encode
 from protocol.stl import encode_stl
-from sph_server.coupling import CouplingError, ExchangeServer
+from sph_server.run.coupling import CouplingError, ExchangeServer
 
 pytestmark = pytest.mark.timeout(120)
 

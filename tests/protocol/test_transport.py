@@ -14,7 +14,7 @@ from protocol.messages import (
 from protocol.errors import ProtocolError
 from protocol.stl import encode_stl
 from protocol.transport import Endpoint
-from sph_server.coupling import CouplingError, ExchangeServer
+from sph_server.run.coupling import CouplingError, ExchangeServer
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -2,10 +2,10 @@
 
 import numpy as np
 
-from sph_server.boundary import (boundary_rows_near_liquid, extrapolate_boundary,
+from sph_server.fluid.boundary import (boundary_rows_near_liquid, extrapolate_boundary,
                                  extrapolate_boundary_rows)
-from sph_server.kernels import WENDLAND_C2, kernel_sigma
-from sph_server.neighbours import build_cell_list
+from sph_server.base.kernels import WENDLAND_C2, kernel_sigma
+from sph_server.base.neighbours import build_cell_list
 
 
 def _pool_on_wall(seed, no_slip):

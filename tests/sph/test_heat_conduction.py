@@ -7,14 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sph_server.enthalpy import enthalpy_from_temperature
-from sph_server.heat_conduction import heat_rates
-from sph_server.kernels import WENDLAND_C2, kernel_sigma
-from sph_server.neighbours import build_cell_list
-from sph_server.output import read_checkpoint
+from sph_server.heat.enthalpy import enthalpy_from_temperature
+from sph_server.heat.heat_conduction import heat_rates
+from sph_server.base.kernels import WENDLAND_C2, kernel_sigma
+from sph_server.base.neighbours import build_cell_list
+from sph_server.run.output import read_checkpoint
 from sph_server.run import run_scene
-from sph_server.scene import scene_from_dict
-from sph_server.simulation import Simulation
+from sph_server.base.scene import scene_from_dict
+from sph_server.solver.simulation import Simulation
 
 ROOT = Path(__file__).resolve().parents[2]
 MATERIAL = str(ROOT / "scenes" / "materials" / "iron_constant_k.toml")
@@ -113,7 +113,7 @@ def test_slab_between_fixed_temperatures_converges():
     """1D slab, walls held at 400 K and 300 K: error falls with resolution.
 
     With the default ``conduction = "corrected"`` the held particles show the free field
-    extrapolated through the wall value (``sph_server.boundary.wall_temperatures``):
+    extrapolated through the wall value (``sph_server.fluid.boundary.wall_temperatures``):
     measured 0.32 %, 0.079 %, 0.021 % (order 2.0, 1.9).  The plain sum, whose isothermal
     wall is its particles' temperature, puts the Dirichlet surface about a spacing inside
     the wall: first order (``conduction = "cleary_monaghan"``)."""
@@ -177,7 +177,7 @@ def _half_space_lattice(n_side=12, h_over_dx=1.3):
 
 
 def _planes(x, m, rho, bc, start, idx, h):
-    from sph_server.heat_conduction import surface_planes
+    from sph_server.heat.heat_conduction import surface_planes
 
     n = x.shape[0]
     pn, pd = np.empty((n, 3)), np.empty(n)
@@ -214,7 +214,7 @@ def test_mirror_terms_make_the_surface_layers_conduct_as_the_bulk():
     assert bulk == pytest.approx(0.97890, abs=1e-4)
     assert cm[0] == pytest.approx(0.7704, abs=1e-3)
     # the flux weight f = 2 of the mirror pairs between the top two layers (module docstring
-    # of sph_server.heat_conduction) adds 0.36 % there; the plain sum misses 21 %
+    # of sph_server.heat.heat_conduction) adds 0.36 % there; the plain sum misses 21 %
     assert np.allclose(mir[:2], bulk, rtol=5e-3)
     assert np.allclose(mir[2:], bulk, rtol=1e-12)
     Tl = top - x[:, 2]                        # linear in depth
@@ -229,7 +229,7 @@ def test_corrected_sum_conserves_energy_on_a_disordered_body():
     """Mirror terms and normalisation on a shaken lattice with a free surface and
     conductivity jumps: sum_i m_i dh_i/dt = 0 to round-off, and the normalisation is
     dim / (second kernel moment), 1/0.979 in a lattice bulk."""
-    from sph_server.heat_conduction import laplacian_normalisation
+    from sph_server.heat.heat_conduction import laplacian_normalisation
 
     x, m, rho, bc, start, idx, h = _half_space_lattice(10)
     rng = np.random.default_rng(2)
@@ -258,7 +258,7 @@ def test_corrected_sum_conserves_energy_on_a_disordered_body():
 def test_wall_temperature_is_the_linear_extension_of_the_free_field():
     """A held wall behind free particles with T linear across the face: each wall particle
     shows the linear field at its own position (the Dirichlet surface on the face), not T_w."""
-    from sph_server.boundary import wall_temperatures
+    from sph_server.fluid.boundary import wall_temperatures
 
     dx, h = 1.0, 1.3
     ax = np.arange(-3, 8) + 0.5
@@ -282,7 +282,7 @@ def test_wall_temperature_is_the_linear_extension_of_the_free_field():
 def test_conduction_key_is_checked_and_each_method_runs():
     """``[solver] conduction``: a typo is an error naming the key; the three sums run and
     differ only where the support is truncated (here: every particle of a 6 x 6 block)."""
-    from sph_server.scene import SceneError
+    from sph_server.base.scene import SceneError
 
     doc = {"name": "k", "dim": 2, "end_time": 1e-6, "material": MATERIAL,
            "physics": {"fluid": False, "heat_conduction": True, "gravity": False},

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from sph_server.kernels import (CUBIC_SPLINE, WENDLAND_C2, kernel_code, kernel_dw_over_r,
+from sph_server.base.kernels import (CUBIC_SPLINE, WENDLAND_C2, kernel_code, kernel_dw_over_r,
                                 kernel_sigma, kernel_w)
 
 KERNELS = [WENDLAND_C2, CUBIC_SPLINE]
@@ -88,7 +88,7 @@ def test_kernel_code_names():
 def test_pair_geometry_helpers_against_numpy():
     """support_radius2 = (2h)², and distance2 / offset2 / norm2 (the pair loops' geometry)
     against numpy, bit for bit for the summation order d = 0 .. dim-1."""
-    from sph_server.kernels import SUPPORT_FACTOR, distance2, norm2, offset2, support_radius2
+    from sph_server.base.kernels import SUPPORT_FACTOR, distance2, norm2, offset2, support_radius2
 
     h = 1.3e-5
     assert support_radius2(h) == pytest.approx((SUPPORT_FACTOR * h) ** 2, rel=1e-15)

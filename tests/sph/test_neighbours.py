@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sph_server.neighbours import brute_force_neighbours, build_cell_list, cell_order
+from sph_server.base.neighbours import brute_force_neighbours, build_cell_list, cell_order
 
 
 def _rows(start, idx):

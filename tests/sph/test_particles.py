@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sph_server.particles import FIELDS, Particles
+from sph_server.base.particles import FIELDS, Particles
 
 
 def test_add_delete_keeps_order_and_capacity():

@@ -5,10 +5,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sph_server.output import CheckpointError, read_checkpoint, write_checkpoint
+from sph_server.run.output import CheckpointError, read_checkpoint, write_checkpoint
 from sph_server.run import run_scene
-from sph_server.scene import load_scene
-from sph_server.simulation import Simulation
+from sph_server.base.scene import load_scene
+from sph_server.solver.simulation import Simulation
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -113,7 +113,7 @@ def _no_checksum(p):
 
 
 def _bad_meta(p):
-    from sph_server.output import _checksum
+    from sph_server.run.output import _checksum
 
     arrays = {"meta_json": np.frombuffer(b"\xff{not json", dtype=np.uint8)}
     np.savez(p, checksum=np.frombuffer(_checksum(arrays).encode(), np.uint8), **arrays)

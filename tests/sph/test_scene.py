@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from sph_server import scene as S
+from sph_server.base import scene as S
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -263,7 +263,7 @@ def test_the_memory_limit_can_be_raised(tmp_path):
 @pytest.mark.parametrize("name", ["scenes/dam_break_2d.toml", "tests/data/tiny_spot_weld.toml",
                                   "scenes/quick_spot_weld.toml", "scenes/heat_conduction_slab.toml"])
 def test_the_particle_estimate_is_the_count_built(name):
-    from sph_server.simulation import _particles_from_scene, _scene_materials
+    from sph_server.solver.simulation import _particles_from_scene, _scene_materials
 
     sc = S.load_scene(ROOT / name)
     materials, table = _scene_materials(sc)
@@ -273,7 +273,7 @@ def test_the_particle_estimate_is_the_count_built(name):
 
 def test_heating_fraction_reaches_the_heating_limit(tmp_path):
     """``[solver] heating_fraction`` is the fraction of the runner's heating limit (default 0.1)."""
-    from sph_server.runner import CoupledRun
+    from sph_server.run.runner import CoupledRun
 
     tiny = (ROOT / "tests" / "data" / "tiny_spot_weld.toml").read_text()
     for text, want in ((tiny, 0.1), (tiny.replace("dx = 40.0e-6", "dx = 40.0e-6\nheating_fraction = 0.25"), 0.25)):

@@ -1,4 +1,4 @@
-"""Symmetry planes (``[domain] symmetry``, sph_server/symmetry.py): a part of a symmetric body
+"""Symmetry planes (``[domain] symmetry``, sph_server/base/symmetry.py): a part of a symmetric body
 with mirrored ghosts gives the full body's solution on that part.
 
 "Round-off" below: the part and the full run add the same pair terms in a different order
@@ -10,12 +10,12 @@ enthalpy of the conduction case, ~1e-14 dx on positions in the fluid case).
 import numpy as np
 import pytest
 
-from sph_server.neighbours import brute_force_neighbours, build_cell_list
-from sph_server.output import read_checkpoint, write_checkpoint
-from sph_server.scene import SceneError, scene_from_dict
-from sph_server.simulation import Simulation
-from sph_server.symmetry import SymmetryGhosts, full_body_images, image_signs
-from sph_server.particles import Particles
+from sph_server.base.neighbours import brute_force_neighbours, build_cell_list
+from sph_server.run.output import read_checkpoint, write_checkpoint
+from sph_server.base.scene import SceneError, scene_from_dict
+from sph_server.solver.simulation import Simulation
+from sph_server.base.symmetry import SymmetryGhosts, full_body_images, image_signs
+from sph_server.base.particles import Particles
 
 
 # ----------------------------------------------------------------------------- helpers

@@ -4,7 +4,7 @@ import numba
 import numpy as np
 import pytest
 
-from sph_server.integrator import serial_below
+from sph_server.solver.integrator import serial_below
 
 
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads")
@@ -30,8 +30,8 @@ def test_dam_break_steps_identical_on_one_and_two_threads():
     same state bit for bit on 1 and on 2 threads."""
     from pathlib import Path
 
-    from sph_server.scene import load_scene
-    from sph_server.simulation import Simulation
+    from sph_server.base.scene import load_scene
+    from sph_server.solver.simulation import Simulation
 
     scene = load_scene(Path(__file__).resolve().parents[2] / "scenes" / "dam_break_2d.toml")
     states = []

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sph_server.integrator import SolverError
-from sph_server.scene import scene_from_dict
-from sph_server.simulation import Simulation
+from sph_server.solver.integrator import SolverError
+from sph_server.base.scene import scene_from_dict
+from sph_server.solver.simulation import Simulation
 
 ROOT = Path(__file__).resolve().parents[2]
 G = 9.81

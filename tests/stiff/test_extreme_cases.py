@@ -2,7 +2,7 @@
 
 Each case either runs to its end time with every number in ``summary.json`` and in the
 particle state finite and the energy book closed (``energy.residual_rel`` < 1e-6), or stops
-with ``sph_server.integrator.SolverError`` naming the limit — never NaN in results.
+with ``sph_server.solver.integrator.SolverError`` naming the limit — never NaN in results.
 
 The coupled runs use the ray tracer in-process (``tests.direct_exchange.DirectExchange``);
 the two-process path is ``tests/integration/test_cosimulation.py``. Plates are tiny and end
@@ -24,12 +24,12 @@ import pytest
 from raytracer_client.beam import Beam
 from raytracer_client.optics import ConstantAbsorptivity, OpticsTable
 from raytracer_client.tracer import trace
-from sph_server import enthalpy as en
-from sph_server.integrator import SolverError
-from sph_server.materials import load_material
-from sph_server.phase_change import PhaseChangeStep
-from sph_server.scene import scene_from_dict
-from sph_server.simulation import Simulation
+from sph_server.heat import enthalpy as en
+from sph_server.solver.integrator import SolverError
+from sph_server.base.materials import load_material
+from sph_server.heat.phase_change import PhaseChangeStep
+from sph_server.base.scene import scene_from_dict
+from sph_server.solver.simulation import Simulation
 from tests.direct_exchange import run_direct
 
 

@@ -1,7 +1,7 @@
 """Term-level harness: a particle lattice, one term's ``add_rates``, nothing else.
 
 ``lattice(doc)`` builds the particles, masks, thermal fields and neighbour list of a small
-scene (``sph_server.simulation.Simulation.from_scene``: the state only — no step is taken);
+scene (``sph_server.solver.simulation.Simulation.from_scene``: the state only — no step is taken);
 ``rates_of(sim, kind)`` zeroes a set of rate buffers and calls the ``add_rates`` of the one
 term of ``kind`` on them, so each term is compared with its analytic value on its own,
 without the other terms, the integrator or a run.
@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from sph_server.scene import scene_from_dict
-from sph_server.simulation import Simulation
+from sph_server.base.scene import scene_from_dict
+from sph_server.solver.simulation import Simulation
 from sph_server.terms import Rates
 
 
@@ -26,7 +26,7 @@ def lattice(doc: dict) -> Simulation:
 
 def set_temperature(sim, T) -> None:
     """Give every particle the temperature ``T (n,) K`` (through its enthalpy)."""
-    from sph_server.enthalpy import enthalpy_from_temperature
+    from sph_server.heat.enthalpy import enthalpy_from_temperature
 
     p = sim.particles
     par = sim.params_table[0]

@@ -3,8 +3,8 @@
 import pytest
 
 from sph_server import terms as T
-from sph_server.scene import load_scene, scene_from_dict
-from sph_server.simulation import Simulation
+from sph_server.base.scene import load_scene, scene_from_dict
+from sph_server.solver.simulation import Simulation
 from tests.terms.harness import lattice
 
 DATA = __import__("pathlib").Path(__file__).resolve().parents[1] / "data"

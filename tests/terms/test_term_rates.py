@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from sph_server.enthalpy import enthalpy_from_temperature
-from sph_server.heat_conduction import thermal_fields
+from sph_server.heat.enthalpy import enthalpy_from_temperature
+from sph_server.heat.heat_conduction import thermal_fields
 from tests.terms.harness import interior, lattice, rates_of, set_temperature
 
 DX = 2.0e-5
@@ -70,7 +70,7 @@ def test_conduction_of_a_quadratic_field_is_its_laplacian(conduction):
     bulk = interior(sim, 2.6 * sim.h)
     rel = np.abs(dh[bulk] / want[bulk] - 1.0)
     # cleary_monaghan: Brookshaw's sum on an h = 1.3 dx lattice gives 0.978 of the Laplacian
-    # (the bulk factor in sph_server.heat_conduction); corrected: its normalisation makes the
+    # (the bulk factor in sph_server.heat.heat_conduction); corrected: its normalisation makes the
     # isotropic part of a quadratic exact on the particles as they lie (measured 0.9994)
     tol = 0.005 if conduction == "corrected" else 0.03
     assert rel.max() < tol, rel.max()

@@ -1,7 +1,7 @@
 """The SPH simulation: particles + neighbour list + physics terms + time stepping.
 
 ``Simulation`` ties together the four separate things (SPHinXsys): particle storage
-(``sph_server.particles``), neighbour relations (``sph_server.neighbours``), local physics
+(``sph_server.base.particles``), neighbour relations (``sph_server.base.neighbours``), local physics
 (the scene's terms, ``sph_server.terms``) and the execution loop (``integrator``)::
 
     sim = Simulation.from_scene(scene)   # the terms from build_terms(scene, sim)
@@ -16,15 +16,15 @@ dt, retry); :meth:`Simulation.advance` then calls every term's ``book_step`` and
 beside the scene's (``sph_server.terms.LegacyTerm`` gives the older duck-typed interface
 the protocol).  A term that is off is never built and allocates nothing (fluid off: no
 pressure, wall or momentum arrays; heat conduction off: no conductivity arrays, no
-conduction loop).  Checkpoint state: ``sph_server.simulation_state``; the scene's boxes as
-particles: ``sph_server.scene_particles``.
+conduction loop).  Checkpoint state: ``sph_server.solver.simulation_state``; the scene's boxes as
+particles: ``sph_server.base.scene_particles``.
 
 Solid particles (kind 0, phase solid) follow ``[physics] solid``:
 
 * ``"rigid"`` (default): they stay where they are, are Adami walls for the melt
-  (``sph_server.boundary``) and only conduct heat; ``mobile`` (kind 0 and liquid) is the
+  (``sph_server.fluid.boundary``) and only conduct heat; ``mobile`` (kind 0 and liquid) is the
   set that moves.
-* ``"elastic"``: they are a thermo-elastic SPH solid (``sph_server.elastic_solid``) and
+* ``"elastic"``: they are a thermo-elastic SPH solid (``sph_server.solid.elastic_solid``) and
   move: ``moving`` = liquid or solid is integrated by the same predict/correct step, with
   the deviatoric stress ``S : (n, dim, dim) Pa`` as integrated state beside rho
   (``sim.S``, zero off the solid; it follows the particles through every reordering and
@@ -32,7 +32,7 @@ Solid particles (kind 0, phase solid) follow ``[physics] solid``:
   state with the thermal reference density, their momentum from ``sigma = -p I + S`` with
   the artificial stress; the melt still sees the solid as (moving) Adami walls and the
   solid takes the reaction of that force, pair by pair, so momentum is conserved across
-  the interface (``sph_server.elastic_solid.solid_rates``); walls (kind 2) stay fixed and
+  the interface (``sph_server.solid.elastic_solid.solid_rates``); walls (kind 2) stay fixed and
   clamp the solid.  Melting (``PhaseChangeStep`` then ``refresh_masks``) turns a solid
   particle into fluid with S = 0 and Tait pressure; solidification makes a fluid particle
   solid, stress free at its current density and temperature.  The time step gets the
@@ -59,19 +59,19 @@ import math
 
 import numpy as np
 
-from sph_server import particles as P
-from sph_server.elastic_solid import (PAIRS_INTERNAL, elastic_moduli, elastic_stress,
+from sph_server.base import particles as P
+from sph_server.solid.elastic_solid import (PAIRS_INTERNAL, elastic_moduli, elastic_stress,
                                       solid_kick, solid_rates, solid_substep_correct,
                                       solid_substep_predict, update_solid_state)
-from sph_server.integrator import (SERIAL_BELOW_ROWS, SolverError, correct, correct_stress,
+from sph_server.solver.integrator import (SERIAL_BELOW_ROWS, SolverError, correct, correct_stress,
                                    first_nonfinite, max_speed_accel, predict, predict_stress,
                                    select_dt, serial_below)
-from sph_server.kernels import SUPPORT_FACTOR, kernel_code, kernel_sigma, kernel_w
-from sph_server.neighbours import build_cell_list, cell_order
-from sph_server.symmetry import ghosts_for_scene
-from sph_server.scene_particles import particles_from_scene, scene_materials
-from sph_server.simulation_state import restore_simulation, simulation_state
-from sph_server.step_stats import SimulationStats  # noqa: F401  (re-exported)
+from sph_server.base.kernels import SUPPORT_FACTOR, kernel_code, kernel_sigma, kernel_w
+from sph_server.base.neighbours import build_cell_list, cell_order
+from sph_server.base.symmetry import ghosts_for_scene
+from sph_server.base.scene_particles import particles_from_scene, scene_materials
+from sph_server.solver.simulation_state import restore_simulation, simulation_state
+from sph_server.solver.step_stats import SimulationStats  # noqa: F401  (re-exported)
 from sph_server.terms import LegacyTerm, Rates, build_terms
 
 # the scene's particles and material (tests import them from here by their former names)
@@ -89,7 +89,7 @@ def _with_ghost_rows(method):
     """Run ``method`` with ``self.particles`` the view of the real and ghost rows.
 
     With ``[domain] symmetry`` the Simulation's own arrays (masks, scratch, rates, the
-    neighbour list) have a row per real particle and per ghost (``sph_server.symmetry``);
+    neighbour list) have a row per real particle and per ghost (``sph_server.base.symmetry``);
     inside the Simulation and its terms ``particles`` shows them all, outside (runner,
     phase change, output) only the real particles.  Without symmetry this is a no-op."""
 
@@ -113,7 +113,7 @@ class Simulation:
 
     Attributes
     ----------
-    particles : sph_server.particles.Particles
+    particles : sph_server.base.particles.Particles
     t : float, s — simulated time.
     dt : float, s — the last step's dt (0 before the first step).
     stats : SimulationStats
@@ -206,7 +206,7 @@ class Simulation:
         self.elastic = ph.solid == "elastic"
         if self.elastic:
             if mat is None:
-                from sph_server.scene import SceneError
+                from sph_server.base.scene import SceneError
 
                 raise SceneError(f"{sc.path}: physics.solid = 'elastic' needs a material "
                                  "(E, nu, alpha_lin, rho_s)")
@@ -484,7 +484,7 @@ class Simulation:
 
     # ------------------------------------------------------------------ rates
     def _thermal(self, h):
-        from sph_server.heat_conduction import thermal_fields
+        from sph_server.heat.heat_conduction import thermal_fields
 
         p = self.particles
         with serial_below(p.n, SERIAL_BELOW_ROWS):  # a per-particle kernel: see integrator
@@ -501,7 +501,7 @@ class Simulation:
         """The solid's own rates (solid-solid and clamp pairs, no melt, no gravity) at its
         current state with temperature ``T (n,) K``: a (n,dim), drho (n,), dS (n,dim,dim),
         solid rows (the fast part of multiple time stepping)."""
-        from sph_server.integrator import SERIAL_BELOW_PAIR_ROWS
+        from sph_server.solver.integrator import SERIAL_BELOW_PAIR_ROWS
 
         p = self.particles
         # small solids on one thread (threads write rows only: same result, less waiting)
@@ -544,7 +544,7 @@ class Simulation:
     # ------------------------------------------------------------------ time step
     @_with_ghost_rows
     def time_step_limits(self) -> dict:
-        """Current dt limits, name -> s (see ``sph_server.integrator``)."""
+        """Current dt limits, name -> s (see ``sph_server.solver.integrator``)."""
         sv = self.scene.solver
         lim = {}
         for term in self.terms:
@@ -700,7 +700,7 @@ class Simulation:
         1. the melt and every enthalpy are predicted as in the single-rate step;
         2. ``k = ceil(dt / dt_solid)`` velocity-Verlet substeps of ``dt/k`` with the fast
            rates and the slow force held at ``a_slow^n``
-           (:func:`~sph_server.elastic_solid.solid_substep_predict`), at the temperature
+           (:func:`~sph_server.solid.elastic_solid.solid_substep_predict`), at the temperature
            ``(T^n + T*^{n+1})/2`` (midpoint of the step);
         3. the melt is evaluated against the solid at its new position moving with its
            mean velocity over the step, ``(x^{n+1} - x^n)/dt`` (the time-averaged velocity
@@ -729,7 +729,7 @@ class Simulation:
         dts = dt / k
         self.disp2[:] = 0.0
         disp2 = 0.0
-        from sph_server.integrator import SERIAL_BELOW_PAIR_ROWS
+        from sph_server.solver.integrator import SERIAL_BELOW_PAIR_ROWS
 
         with serial_below(self.n_solid, SERIAL_BELOW_PAIR_ROWS):  # as _solid_fast_rates
             for _ in range(k):
@@ -790,7 +790,7 @@ class Simulation:
     @_with_ghost_rows
     def state(self) -> dict:
         """Everything needed to resume bit for bit (arrays and scalars;
-        ``sph_server.simulation_state``)."""
+        ``sph_server.solver.simulation_state``)."""
         return simulation_state(self)
 
     @classmethod

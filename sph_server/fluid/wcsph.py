@@ -27,13 +27,13 @@ Terms (each on a mobile destination i, i.e. a liquid particle of kind 0):
   ``p = B ((rho/rho0)^gamma - 1) + p_bg``, ``B = rho0 c0^2 / gamma``.
 
 Boundary particles (walls and solid particles, ``mobile == 0``) enter as sources with
-the pressure, density and velocity that ``sph_server.boundary`` extrapolates to them
+the pressure, density and velocity that ``sph_server.fluid.boundary`` extrapolates to them
 [Adami12]: ``p_j``, ``rho_eff_j`` and, in the viscous terms only, ``v_visc_j``.
 
 When ``do_heat`` is true the same loop also evaluates Cleary & Monaghan heat conduction
-(:func:`sph_server.heat_conduction.heat_pair`), so position data is read once per pair, with
-the free-surface mirror terms of ``sph_server.heat_conduction`` when ``plane_d`` is given
-(``[solver] conduction = "corrected"``); :func:`sph_server.heat_conduction.heat_rates` is the
+(:func:`sph_server.heat.heat_conduction.heat_pair`), so position data is read once per pair, with
+the free-surface mirror terms of ``sph_server.heat.heat_conduction`` when ``plane_d`` is given
+(``[solver] conduction = "corrected"``); :func:`sph_server.heat.heat_conduction.heat_rates` is the
 same sum on its own.
 
 References
@@ -51,9 +51,9 @@ from __future__ import annotations
 
 from numba import njit, prange
 
-from sph_server.heat_conduction import (HEAT_ADIABATIC, HEAT_ETA2, HEAT_FREE, heat_pair,
+from sph_server.heat.heat_conduction import (HEAT_ADIABATIC, HEAT_ETA2, HEAT_FREE, heat_pair,
                                         mirror_pair)
-from sph_server.kernels import kernel_dw_over_r
+from sph_server.base.kernels import kernel_dw_over_r
 
 
 @njit(cache=True)
@@ -108,10 +108,10 @@ def fluid_rates(x, v, m, rho, rho_eff, p, v_visc, mobile, nbr_start, nbr_idx,
     c0 : float, m/s;  alpha : float (-);  nu : float, m^2/s;  delta : float (-).
     gravity : (dim,) float64, m/s^2;  rho0 : kg/m^3;  B : Pa;  gamma : - (Tait).
     do_heat : bool;  T : (n,) K (fixed particles: the temperature they show, see
-        ``sph_server.boundary.wall_temperatures``);  k : (n,) W/(m K);  heat_bc : (n,) int8.
+        ``sph_server.fluid.boundary.wall_temperatures``);  k : (n,) W/(m K);  heat_bc : (n,) int8.
     plane_n : (n, dim) float64;  plane_d : (n,) float64, m — surface planes
-        (:func:`sph_server.heat_conduction.surface_planes`); length 0: no mirror terms.
-    norm_c : (n,) float64 — :func:`sph_server.heat_conduction.laplacian_normalisation`;
+        (:func:`sph_server.heat.heat_conduction.surface_planes`); length 0: no mirror terms.
+    norm_c : (n,) float64 — :func:`sph_server.heat.heat_conduction.laplacian_normalisation`;
         length 0: none.
     out_a : (n, dim) float64, m/s^2 — written for mobile i, zero elsewhere.
     out_drho : (n,) float64, kg/(m^3 s) — written for mobile i, zero elsewhere.

@@ -15,7 +15,7 @@
 
         c(x) = Σ_j V_j W(x − x_j, h),   V_j = m_j / ρ_j                       (1)
 
-    (the solver's kernel, ``[solver] kernel`` from ``sph_server.kernels``, support 2h) is
+    (the solver's kernel, ``[solver] kernel`` from ``sph_server.base.kernels``, support 2h) is
     sampled on a regular grid of spacing ≈ dx/2 inside a region-of-interest box around the beam, and its
     level set c = 0.5 is extracted by marching cubes (skimage.measure.marching_cubes,
     Lewiner). Inside the material c ≈ 1, outside c = 0, and for a half-space c = ½ exactly
@@ -35,7 +35,7 @@
     widened (``heat_sources.deposit(min_reach=...)``), and the Shepard value (2) at a
     surface point is biased towards the interior particles by about |∇T|·dx.
 
-A scene with a laser is 3D (``sph_server.scene``), so there is no 2D reconstruction.
+A scene with a laser is 3D (``sph_server.base.scene``), so there is no 2D reconstruction.
 
 Reference: [Hu16] §4.3; Lewiner et al., J. Graphics Tools 8 (2003) for marching cubes.
 """
@@ -48,7 +48,7 @@ import numpy as np
 from numba import njit
 from scipy.spatial import Delaunay, cKDTree
 
-from sph_server.kernels import CUBIC_SPLINE, kernel_sigma, kernel_w
+from sph_server.base.kernels import CUBIC_SPLINE, kernel_sigma, kernel_w
 
 __all__ = [
     "reconstruct_delaunay",
@@ -60,7 +60,7 @@ __all__ = [
 
 @njit(cache=True)
 def _kernel_values(r, h, w_norm, kernel, out):
-    """out[k] = W(r[k], h) [1/m^dim] (``sph_server.kernels.kernel_w``)."""
+    """out[k] = W(r[k], h) [1/m^dim] (``sph_server.base.kernels.kernel_w``)."""
     for k in range(r.shape[0]):
         out[k] = kernel_w(r[k], h, w_norm, kernel)
 
@@ -87,7 +87,7 @@ def colour_on_grid(x, volume, h, origin, spacing, grid_shape, out_c, kernel=CUBI
         Overwritten with c at the nodes origin + index·spacing, C order (last axis fastest).
         Serial: the scatter writes of different particles overlap.
     kernel : int
-        Kernel code (``sph_server.kernels``; the solver's ``sim.kernel``).
+        Kernel code (``sph_server.base.kernels``; the solver's ``sim.kernel``).
     """
     dim = x.shape[1]
     w_norm = kernel_sigma(h, dim, kernel)
@@ -132,7 +132,7 @@ def shepard_at_points(points, x, volume, values, h, kernel=CUBIC_SPLINE):
     volume : (n,) float64, m^dim
     values : (n,) float64, any unit
     h : float, m
-    kernel : int — kernel code (``sph_server.kernels``).
+    kernel : int — kernel code (``sph_server.base.kernels``).
 
     Returns
     -------
@@ -265,7 +265,7 @@ def reconstruct_marching_cubes(x, volume, values, h, spacing, roi_lo, roi_hi, le
     level : float
         Iso-level, 0.5 = the particles' volume boundary.
     kernel : int
-        Kernel code of (1) and (2) (``sph_server.kernels``): the solver's ``sim.kernel``.
+        Kernel code of (1) and (2) (``sph_server.base.kernels``): the solver's ``sim.kernel``.
 
     Returns
     -------

@@ -2,7 +2,7 @@
 
 Contract (``../shared/DESIGN.md``)::
 
-    from sph_server.materials import load_material
+    from sph_server.base.materials import load_material
     mat = load_material("iron")          # or "aluminium", or a path to a user's TOML file
     mat.T_vap, mat.H_v, mat.m_v          # K, J/kg, kg
 
@@ -29,7 +29,7 @@ Attributes of :class:`Material` (SI):
                          c_s (T_solidus − 300 K) equals the sensible enthalpy 300 K → T_m
 ``c_l``         J/(kg K) liquid heat capacity
 ``k_s``         W/(m K)  solid conductivity at 300 K; ``k_s_T`` (K) and ``k_s_values``
-                         (W/(m K)) give the full table used by ``sph_server.enthalpy``
+                         (W/(m K)) give the full table used by ``sph_server.heat.enthalpy``
 ``k_l``         W/(m K)  liquid conductivity at ``T_liquidus``; ``dk_l_dT`` its slope
 ``T_solidus``   K        start of melting (end of solidification)
 ``T_liquidus``  K        end of melting; equal to ``T_solidus`` for a pure metal (plateau)
@@ -54,11 +54,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, Mapping
 
-from sph_server.toml_files import read_toml
+from sph_server.base.toml_files import read_toml
 
 __all__ = ["Material", "MaterialError", "load_material", "MAX_TABLE", "DATA_DIR"]
 
-DATA_DIR = Path(__file__).parent / "data"
+DATA_DIR = Path(__file__).parent.parent / "data"  # sph_server/data, beside base/
 MAX_TABLE = 8  # most points of a tabulated property (fixed size of the numba params array)
 
 # property -> the forms it may take

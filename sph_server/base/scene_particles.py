@@ -8,16 +8,16 @@ import math
 
 import numpy as np
 
-from sph_server import particles as P
-from sph_server.wcsph import tait_density
+from sph_server.base import particles as P
+from sph_server.fluid.wcsph import tait_density
 
 
 def scene_materials(scene):
     """Materials and their thermo params table (None when the scene has no material)."""
     if scene.material is None:
         return (), None
-    from sph_server.enthalpy import thermo_params_table
-    from sph_server.materials import load_material
+    from sph_server.heat.enthalpy import thermo_params_table
+    from sph_server.base.materials import load_material
 
     mat = load_material(scene.material_path())
     return (mat,), thermo_params_table([mat])
@@ -44,7 +44,7 @@ def particles_from_scene(scene, materials, params_table):
     parts = P.Particles(dim, 0)
     vol = dx ** dim
     if params_table is not None:
-        from sph_server.enthalpy import enthalpy_from_temperature
+        from sph_server.heat.enthalpy import enthalpy_from_temperature
     heat_code = {"free": P.HEAT_FREE, "fixed": P.HEAT_FIXED, "adiabatic": P.HEAT_ADIABATIC}
     chunks = []
     for ib, box in enumerate(scene.boxes):

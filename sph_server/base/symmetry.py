@@ -41,7 +41,7 @@ import itertools
 
 import numpy as np
 
-from sph_server.particles import FIELDS, Particles
+from sph_server.base.particles import FIELDS, Particles
 
 #: plane name -> the axis it is normal to (the plane is that coordinate = 0)
 PLANE_AXES = {"x": 0, "y": 1}

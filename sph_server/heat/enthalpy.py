@@ -9,7 +9,7 @@ five ranges (``docs/internals.md``)::
                                                                 (a plateau T = T_sol when T_sol = T_liq)
     liquid       h_liq <  h <  h_ev0 = h_liq + c_l (T_v - T_liq) T = T_liq + (h - h_liq) / c_l
     evaporation  h_ev0 <= h <= h_ev1 = h_ev0 + H_v              T = T_v
-    beyond       h > h_ev1: the particle has evaporated (``sph_server.phase_change`` deletes it
+    beyond       h > h_ev1: the particle has evaporated (``sph_server.heat.phase_change`` deletes it
                  and books m h); its temperature is reported as T_v.
 
 ``h_ev0`` is exactly the bracket of paper eq. 4: c_s T_m + H_f + c_l (T_e − T_l).
@@ -40,7 +40,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from sph_server.materials import MAX_TABLE, Material
+from sph_server.base.materials import MAX_TABLE, Material
 
 __all__ = [
     "N_THERMO", "C_S", "C_L", "T_SOL", "T_LIQ", "T_VAP", "H_F", "H_V", "H_SOL", "H_LIQ",

@@ -9,7 +9,7 @@ state of every particle (``docs/internals.md``):
 [CM99] P.W. Cleary, J.J. Monaghan, J. Comput. Phys. 148 (1999) 227, eq. (4.5)
 (Brookshaw's second derivative with the harmonic mean of the conductivities, which
 keeps the flux continuous across a jump in k).  ``eta^2 = HEAT_ETA2 h^2``.  The temperature
-T(h) and the conductivity k(T) come from ``sph_server.enthalpy`` (one function each),
+T(h) and the conductivity k(T) come from ``sph_server.heat.enthalpy`` (one function each),
 so temperature-dependent k and c and latent heat enter only through them.
 
 Thermal boundary codes (particle field ``heat_bc``): 0 free, 1 fixed temperature
@@ -84,9 +84,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from sph_server.enthalpy import conductivity, heat_capacity, temperature_from_enthalpy
-from sph_server.kernels import kernel_dw_over_r
-from sph_server.particles import HEAT_ADIABATIC, HEAT_FREE
+from sph_server.heat.enthalpy import conductivity, heat_capacity, temperature_from_enthalpy
+from sph_server.base.kernels import kernel_dw_over_r
+from sph_server.base.particles import HEAT_ADIABATIC, HEAT_FREE
 
 #: eta^2 / h^2 in the conduction term.  It only guards r -> 0 (particles never coincide
 #: on a lattice); the 0.01 customary for artificial viscosity would bias the nearest
@@ -319,7 +319,7 @@ def heat_rates(x, m, rho, T, k, heat_bc, plane_n, plane_d, norm_c, nbr_start, nb
     ----------
     x : (n, dim) float64, m;  m : (n,) float64, kg;  rho : (n,) float64, kg/m^3.
     T : (n,) float64, K — for fixed particles the temperature they show their neighbours
-        (``sph_server.boundary.wall_temperatures`` or their own);  k : (n,) float64,
+        (``sph_server.fluid.boundary.wall_temperatures`` or their own);  k : (n,) float64,
         W/(m K);  heat_bc : (n,) int8.
     plane_n : (n, dim) float64;  plane_d : (n,) float64, m — from :func:`surface_planes`;
         ``plane_d`` of length 0: no mirror terms (the plain [CM99] sum).
@@ -353,7 +353,7 @@ def heat_rates(x, m, rho, T, k, heat_bc, plane_n, plane_d, norm_c, nbr_start, nb
             if r2 >= r2max:
                 continue
             F = kernel_dw_over_r(r2 ** 0.5, h, sigma, kernel)
-            # the same pair term is written out in sph_server.wcsph.fluid_rates: a shared
+            # the same pair term is written out in sph_server.fluid.wcsph.fluid_rates: a shared
             # function, even inlined, made that pair loop 30 % slower (benchmarks/sph_step.py)
             q = heat_pair(m[j], rho[i], rho[j], k[i], k[j], T[i], T[j], F, r2, eta2)
             if heat_bc[j] == HEAT_FREE:
@@ -373,7 +373,7 @@ def heat_rates(x, m, rho, T, k, heat_bc, plane_n, plane_d, norm_c, nbr_start, nb
 
 @njit(cache=True, parallel=True)
 def thermal_fields(h, material, params_table, out_T, out_k, out_c):
-    """T(h), k(T), c(T) of every particle through ``sph_server.enthalpy``.
+    """T(h), k(T), c(T) of every particle through ``sph_server.heat.enthalpy``.
 
     h : (n,) float64 J/kg;  material : (n,) int8 index into params_table;
     params_table : (n_materials, N_THERMO) float64 (rows from ``thermo_params``);

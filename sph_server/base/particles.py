@@ -35,7 +35,7 @@ FIELDS = {
     "rho": ((), np.float64, "kg/m^3", "density"),
     "p": ((), np.float64, "Pa", "pressure"),
     "h": ((), np.float64, "J/kg", "specific enthalpy (the thermal state)"),
-    "T": ((), np.float64, "K", "temperature, from h through sph_server.enthalpy"),
+    "T": ((), np.float64, "K", "temperature, from h through sph_server.heat.enthalpy"),
     "phase": ((), np.int8, "-", "0 solid, 1 liquid"),
     "kind": ((), np.int8, "-", "0 matter (solid or melt: the phase decides), 2 wall"),
     "material": ((), np.int8, "-", "index into the scene's material list"),

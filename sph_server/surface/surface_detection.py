@@ -67,7 +67,7 @@ import math
 import numpy as np
 from numba import njit
 
-from sph_server.kernels import distance2
+from sph_server.base.kernels import distance2
 
 __all__ = [
     "DEFAULT_THETA_RAD",

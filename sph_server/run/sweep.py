@@ -58,8 +58,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from sph_server.output import CHECKPOINT_NAME, _atomic_write_text
-from sph_server.scene import SceneError, scene_from_dict
+from sph_server.run.output import CHECKPOINT_NAME, _atomic_write_text
+from sph_server.base.scene import SceneError, scene_from_dict
 
 #: columns of sweep.csv after the varied keys (the time columns follow aspect_ratio)
 RESULT_COLUMNS = ("status", "depth_m", "aspect_ratio", "absorbed_fraction", "evaporated_kg",

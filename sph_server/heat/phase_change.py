@@ -1,6 +1,6 @@
 """Phase change: melting, solidification and evaporation after each step (paper §2.1, Fig. 1).
 
-The enthalpy ``h`` [J/kg] is the thermal state (``sph_server.enthalpy``: the thermo table and
+The enthalpy ``h`` [J/kg] is the thermal state (``sph_server.heat.enthalpy``: the thermo table and
 T(h) of Fig. 1). This term only *reads* it, so a phase change can neither create nor destroy
 energy, however many ranges of Fig. 1 a particle crossed in one step:
 
@@ -35,10 +35,10 @@ import math
 import numpy as np
 from numba import njit
 
-from sph_server.enthalpy import (C_S, H_EV0, H_EV1, H_F, H_LIQ, H_SOL, H_V,
+from sph_server.heat.enthalpy import (C_S, H_EV0, H_EV1, H_F, H_LIQ, H_SOL, H_V,
                                  temperature_from_enthalpy)
-from sph_server.kernels import distance2
-from sph_server.particles import HEAT_FREE, KIND_WALL
+from sph_server.base.kernels import distance2
+from sph_server.base.particles import HEAT_FREE, KIND_WALL
 
 __all__ = ["MIN_VOLUME_FRACTION", "apply_phase_change", "evaporate_mass", "PhaseChangeStep",
            "HeatingLimit"]
@@ -84,11 +84,11 @@ def evaporate_mass(enthalpy, m, rho, volume0, v, q_source, dh, kind, heat_bc, mo
     v : (n, dim) float64, m/s — written (merges). q_source : (n,) float64, W/kg — written.
     dh : (n,) float64, W/kg — the simulation's stored rate (``sim.dh``), written.
     kind, heat_bc, moving, material : (n,) int8.
-    params : (n_mat, N_THERMO) float64 — ``sph_server.enthalpy.thermo_params_table``.
+    params : (n_mat, N_THERMO) float64 — ``sph_server.heat.enthalpy.thermo_params_table``.
     x : (n + g, dim) float64, m — positions of the particles and of their g symmetry ghosts.
     nbr_start : (n + g + 1,) int64, nbr_idx : (nnz,) int32 — CSR list (ghost rows last).
     merged : (n,) bool — written: True for remnants handed to a neighbour (to be deleted).
-    ghost_src : (g,) int64 — the particle each ghost mirrors (``sph_server.symmetry``; empty
+    ghost_src : (g,) int64 — the particle each ghost mirrors (``sph_server.base.symmetry``; empty
         without symmetry planes). A remnant whose nearest neighbour is a ghost is added to
         the ghost's source: in the full body its mirror image is added to that particle.
 
@@ -171,7 +171,7 @@ def apply_phase_change(enthalpy, m, kind, material, params, T, phase, n_transiti
     m : (n,) float64, kg — mass.
     kind : (n,) int8 — KIND_MATTER (0) or KIND_WALL (2).
     material : (n,) int8 — row of ``params``.
-    params : (n_mat, N_THERMO) float64 — ``sph_server.enthalpy.thermo_params_table``.
+    params : (n_mat, N_THERMO) float64 — ``sph_server.heat.enthalpy.thermo_params_table``.
     T : (n,) float64, K — written: T(h).
     phase : (n,) int8 — 0 solid, 1 fluid; updated with hysteresis.
     n_transitions : (n,) int16 — incremented per melting / solidification (saturates).

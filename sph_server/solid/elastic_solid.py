@@ -38,19 +38,19 @@ alpha dT; ``mu = E/(2(1 + nu))`` in both.  Longitudinal waves in a thin bar trav
 
 Two users of the kernels:
 
-* ``sph_server.simulation.Simulation`` with ``[physics] solid = "elastic"`` —
+* ``sph_server.solver.simulation.Simulation`` with ``[physics] solid = "elastic"`` —
   :func:`solid_rates` gives the rates of its solid particles (kind 0, phase solid) inside
   the melt run: the solid is the melt's wall and moves.  Neighbours of a solid particle
   ``i`` are of three sorts:
 
   - another solid ``j``: the pair terms above;
   - a liquid ``j``: the melt sees solid particles as moving Adami walls
-    (``sph_server.boundary``: extrapolated pressure p~_i, density rho~_i, viscous velocity
+    (``sph_server.fluid.boundary``: extrapolated pressure p~_i, density rho~_i, viscous velocity
     v~_i), and the solid takes the exact reaction of that wall force, so that fluid-solid
     momentum is conserved pair by pair (the fluid-structure coupling of [Zhang21, sect.
     2.3]: ``dv_i/dt += -sum_j m_j (p_j/rho_j^2 + p~_i/rho~_i^2 + Pi_ij) grad_i W_ij
     + sum_j m_j (mu_j + rho~_i nu) F r^2/(rho_j rho~_i (r^2 + eta^2)) (v~_i - v_j)``,
-    with the melt's c0, alpha and nu — the same numbers ``sph_server.wcsph`` uses for the
+    with the melt's c0, alpha and nu — the same numbers ``sph_server.fluid.wcsph`` uses for the
     wall's force on the liquid).  Approximation: p~_i is Adami's eq. (27) for a wall at
     rest (``a_w = 0``), the solid's own acceleration is left out of the extrapolation;
   - a fixed particle ``j`` (a wall, kind 2): a mirror of ``i`` held at ``v_j`` — it
@@ -60,7 +60,7 @@ Two users of the kernels:
 
   A liquid ``j`` takes no part in L (the solid deforms with its own particles; the
   correction M^-1 accounts for the missing ones).  A particle that melts leaves the solid
-  with S = 0 and continues as fluid (Tait pressure, ``sph_server.wcsph``); one that
+  with S = 0 and continues as fluid (Tait pressure, ``sph_server.fluid.wcsph``); one that
   solidifies starts stress free at its current density and temperature
   (:func:`update_solid_state`).
   With ``[solver] solid_substeps`` > 1 the simulation splits these rates (argument
@@ -68,7 +68,7 @@ Two users of the kernels:
   step) and the solid and clamp pairs (fast, every substep of its own stable step:
   :func:`solid_substep_predict`, :func:`solid_substep_correct`, :func:`solid_kick`).
 * :class:`ElasticSolid`, a standalone integrator (velocity Verlet with a predicted rate
-  evaluation, as ``sph_server.integrator``) for a solid alone with clamped particles,
+  evaluation, as ``sph_server.solver.integrator``) for a solid alone with clamped particles,
   kept as the reference that the in-simulation solid is compared against in the tests.
 
 References
@@ -90,8 +90,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from sph_server.kernels import SUPPORT_FACTOR, kernel_code, kernel_dw_over_r, kernel_sigma, kernel_w
-from sph_server.neighbours import build_cell_list
+from sph_server.base.kernels import SUPPORT_FACTOR, kernel_code, kernel_dw_over_r, kernel_sigma, kernel_w
+from sph_server.base.neighbours import build_cell_list
 
 
 #: ``pairs`` of :func:`solid_rates`: every neighbour / the melt only / the solid and walls only
@@ -436,7 +436,7 @@ def solid_rates(x, v, m, rho, S, sig, R, solid, mobile, rho_eff, p_wall, v_visc,
     solid : (n,) int8 — 1 elastic solid;  mobile : (n,) int8 — 1 liquid that moves
         (all zero when the scene has no fluid); every other particle is fixed (a clamp);
     rho_eff, p_wall, v_visc : (n,) kg/m^3, (n,) Pa, (n, dim) m/s — the Adami density,
-        pressure and viscous velocity of solid rows (``sph_server.boundary``) and rho, the
+        pressure and viscous velocity of solid rows (``sph_server.fluid.boundary``) and rho, the
         Tait pressure and v of liquid rows; read only when ``mobile`` has a 1 (may be empty
         otherwise);
     nbr_start (n+1,) int64, nbr_idx (nnz,) int32;  h m;  kernel int;  sigma kernel norm.;
@@ -477,7 +477,7 @@ def solid_rates(x, v, m, rho, S, sig, R, solid, mobile, rho_eff, p_wall, v_visc,
             r = math.sqrt(r2)
             F = kernel_dw_over_r(r, h, sigma, kernel)
             if mobile[j]:
-                # reaction of the Adami wall force on the liquid j (sph_server.wcsph)
+                # reaction of the Adami wall force on the liquid j (sph_server.fluid.wcsph)
                 rw = rho_eff[i]
                 vdotx = 0.0
                 for d in range(dim):
@@ -541,7 +541,7 @@ def solid_rates(x, v, m, rho, S, sig, R, solid, mobile, rho_eff, p_wall, v_visc,
 @njit(cache=True, parallel=True)
 def solid_substep_predict(x, v, rho, S, a, a_slow, drho, dS, solid, dt, v0, rho0, S0, x_ref,
                           out_disp2):
-    """Predict of one solid substep (velocity Verlet as ``sph_server.integrator``), solid rows.
+    """Predict of one solid substep (velocity Verlet as ``sph_server.solver.integrator``), solid rows.
 
     Saves ``v0, rho0, S0`` (the substep's start), then with ``A = a + a_slow``
     ``x += dt v + dt^2/2 A``, ``v += dt A``, ``rho += dt drho``, ``S += dt dS`` and

@@ -50,7 +50,7 @@ surface get no recoil (their vapour has nowhere to go).
 
 The area A of eqs. 2 and 5 (``[physics] recoil_area``, :func:`recoil_area`):
 * ``"particle"`` (default): A = dx^(dim−1), the patch one particle stands for: ṁ_i is the
-  local mass flux — the one ``sph_server.phase_change.evaporate_mass`` removes — and eq. 5
+  local mass flux — the one ``sph_server.heat.phase_change.evaporate_mass`` removes — and eq. 5
   gives the local surface temperature (the closure applied pointwise; physics_data.md §3.2),
   independent of the spot and of dx.
 * ``"spot"``: A = π r_spot² (3D; 2 r_spot per unit depth in 2D) — the paper's words "A is the
@@ -90,9 +90,9 @@ import math
 import numpy as np
 from numba import njit
 
-from sph_server.enthalpy import H_EV0, H_V
-from sph_server.kernels import distance2, kernel_w, norm2
-from sph_server.surface_detection import detect_surface_kernel
+from sph_server.heat.enthalpy import H_EV0, H_V
+from sph_server.base.kernels import distance2, kernel_w, norm2
+from sph_server.surface.surface_detection import detect_surface_kernel
 
 __all__ = [
     "K_B", "P_ATM", "N_RECOIL", "recoil_params", "existence_threshold", "surface_state",
@@ -147,7 +147,7 @@ def recoil_params(material, p_ambient: float) -> np.ndarray:
 
     Parameters
     ----------
-    material : sph_server.materials.Material — uses m_v [kg], H_v [J/kg], T_vap [K].
+    material : sph_server.base.materials.Material — uses m_v [kg], H_v [J/kg], T_vap [K].
     p_ambient : float, Pa — p_a, >= 0 and below the asymptotic saturation pressure p0 e^{B/T_v}.
 
     Returns
@@ -253,7 +253,7 @@ def surface_state(q_s, area, mat, p_ambient):
     ----------
     q_s : array_like float, W — Q_s per element; any shape.
     area : array_like float, m² — A, broadcastable to q_s, > 0.
-    mat : Material — from ``sph_server.materials.load_material``.
+    mat : Material — from ``sph_server.base.materials.load_material``.
     p_ambient : float, Pa — p_a, >= 0.
 
     Returns
@@ -290,7 +290,7 @@ def surface_state(q_s, area, mat, p_ambient):
 def evaporation_power_one(enthalpy, m, dt, h_ev0, H_v):
     """Q_s of paper eq. 4 for one particle: clip(h − h_ev0, 0, H_v) m / Δt [W].
 
-    enthalpy : J/kg; m : kg; dt : s; h_ev0, H_v : J/kg (``sph_server.enthalpy``). The excess over
+    enthalpy : J/kg; m : kg; dt : s; h_ev0, H_v : J/kg (``sph_server.heat.enthalpy``). The excess over
     h_ev0 is clipped at H_v (beyond it the particle is deleted; the rest is not evaporation).
     Stiffness: Q_s ∝ m/Δt for a given excess enthalpy, so halving Δt doubles Q_s and the
     recoil pressure follows (docs/recoil_dt_study.md).
@@ -308,7 +308,7 @@ def evaporation_power_kernel(enthalpy, m, dt, params, out):
     """:func:`evaporation_power_one` per particle.
 
     enthalpy : (n,) float64, J/kg; m : (n,) float64, kg; dt : float, s;
-    params : (N_THERMO,) float64 — ``sph_server.enthalpy.thermo_params``; out : (n,) float64,
+    params : (N_THERMO,) float64 — ``sph_server.heat.enthalpy.thermo_params``; out : (n,) float64,
     W — written.
     """
     for i in range(enthalpy.shape[0]):
@@ -488,7 +488,7 @@ class RecoilPressure:
     Parameters
     ----------
     materials : sequence of Material (row = particle ``material`` index)
-    thermo : (n_mat, N_THERMO) float64 — ``sph_server.enthalpy.thermo_params_table``
+    thermo : (n_mat, N_THERMO) float64 — ``sph_server.heat.enthalpy.thermo_params_table``
     p_ambient : float, Pa
     cone_angle_rad : float — scan-cone apex angle of the surface test (paper: 60°)
     mode : "increment" (default: Δt-consistent, docs/recoil_dt_study.md) or "eq4" (the

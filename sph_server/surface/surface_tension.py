@@ -76,8 +76,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from sph_server.integrator import SERIAL_BELOW_PAIR_ROWS, serial_below
-from sph_server.kernels import (distance2, kernel_dw_over_r, kernel_w, norm2, offset2,
+from sph_server.solver.integrator import SERIAL_BELOW_PAIR_ROWS, serial_below
+from sph_server.base.kernels import (distance2, kernel_dw_over_r, kernel_w, norm2, offset2,
                                 support_radius2)
 
 #: default normal filter: |n_i| > N_THRESHOLD / h (Morris00 uses 0.01/h for two phases;
@@ -413,7 +413,7 @@ class SurfaceTensionCSF:
     @classmethod
     def from_material(cls, material, **kwargs) -> "SurfaceTensionCSF":
         """Term with ``sigma_m``, ``dsigma_dT`` and ``T_m = T_solidus`` of a
-        :class:`sph_server.materials.Material` (keywords as in the constructor)."""
+        :class:`sph_server.base.materials.Material` (keywords as in the constructor)."""
         return cls(material.sigma_m, material.dsigma_dT, material.T_solidus, **kwargs)
 
     def sigma_of_T(self, T):
@@ -437,7 +437,7 @@ class SurfaceTensionCSF:
             return self.accel
         ghosts = getattr(sim, "ghosts", None)  # symmetry planes: mirror each pass's result
         # pair loops over the liquid's rows only: one thread unless the melt is large
-        # (sph_server.integrator.serial_below; the results do not depend on the thread count)
+        # (sph_server.solver.integrator.serial_below; the results do not depend on the thread count)
         with serial_below(int(np.count_nonzero(sim.mobile)), SERIAL_BELOW_PAIR_ROWS):
             colour_gradient(p.x, p.m, p.rho, sim.mobile, sim.nbr_start, sim.nbr_idx, sim.h,
                             sim.kernel, sim.sigma, self.normal)

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from sph_server import particles as P
-from sph_server.scene_particles import scene_materials
-from sph_server.step_stats import SimulationStats
+from sph_server.base import particles as P
+from sph_server.base.scene_particles import scene_materials
+from sph_server.solver.step_stats import SimulationStats
 
 
 def simulation_state(sim) -> dict:

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sph_server.particles import FIELDS
+from sph_server.base.particles import FIELDS
 
 CHECKPOINT_NAME = "checkpoint.npz"
 RUN_NAME = "run.json"
@@ -259,7 +259,7 @@ class RunFolder:
 
     Parameters
     ----------
-    out_dir : str or Path; scene : sph_server.scene.Scene;
+    out_dir : str or Path; scene : sph_server.base.scene.Scene;
     resume : bool — continue this scene's run in the folder;
     force : bool — replace whatever run the folder holds.
     """

@@ -8,7 +8,7 @@ Every scene runs through the one loop of ``sph_server.run.loop.Run``; a scene wi
 2. surface reconstruction (the paper's 2D Delaunay lifted in z, or marching cubes of the
    colour function, which keeps undercuts); per-triangle temperature;
 3. the surface (binary STL + temperatures + beam state) goes to the client, the absorbed
-   intensity per triangle comes back (``sph_server.coupling.ExchangeServer``);
+   intensity per triangle comes back (``sph_server.run.coupling.ExchangeServer``);
 4. heat sources (eqs. 8–10): W/kg per particle, held for the interval;
 5. SPH steps to the next exchange time, with phase change, evaporation and recoil after /
    inside every step.
@@ -22,7 +22,7 @@ energy exactly, so the residual is round-off unless something is wrong.
 
 With ``[domain] symmetry`` (planes x = 0 / y = 0 through the beam axis) the SPH side holds
 the part x > 0 (and y > 0) of the body, with mirrored ghosts at the planes
-(``sph_server.symmetry``). The ray tracer still sees the whole body: the surface particles
+(``sph_server.base.symmetry``). The ray tracer still sees the whole body: the surface particles
 and their mirror images are reconstructed together, so the mesh it traces is the full
 surface and its absorbed power is the full body's. The tracer's per-triangle intensities are
 deposited (eqs. 8–10) on the simulated particles and all their mirror images, and each
@@ -39,7 +39,7 @@ from __future__ import annotations
 from sph_server.run.loop import Run, choose_threads as _choose_threads  # noqa: F401
 from sph_server.run.optics_table import read_optics_csv  # noqa: F401  (re-exported)
 from sph_server.run.surface import visible_from_above as _visible_from_above  # noqa: F401
-from sph_server.scene import load_scene
+from sph_server.base.scene import load_scene
 from sph_server.terms.laser_heating import EnergyBook  # noqa: F401  (re-exported)
 
 #: the run of one scene (the name under which tests and benchmarks know it)
@@ -53,7 +53,7 @@ def run(scene_path, out_dir, *, endpoint="tcp://127.0.0.1:5555", resume=False, f
     """Run ``scene_path`` into ``out_dir``; returns the summary (also ``summary.json``).
 
     ``resume`` continues the run of this scene in ``out_dir``, ``force`` replaces the run it
-    holds (``sph_server.output.RunFolder``); ``checkpoint_wall_s`` overrides the scene's
+    holds (``sph_server.run.output.RunFolder``); ``checkpoint_wall_s`` overrides the scene's
     ``output.checkpoint_wall_s``; ``tracers`` and ``ray_shares`` go to the ExchangeServer
     (K clients at once, S shares of each surface's rays). A scene with ``[laser]`` listens on
     ``endpoint`` for the ray tracer (``on_listen(address, True)``); any other runs without one
@@ -62,7 +62,7 @@ def run(scene_path, out_dir, *, endpoint="tcp://127.0.0.1:5555", resume=False, f
     run_ = Run(scene, out_dir, resume=resume, force=force, checkpoint_wall_s=checkpoint_wall_s)
     server = None
     if run_.laser is not None:
-        from sph_server.coupling import ExchangeServer
+        from sph_server.run.coupling import ExchangeServer
 
         server = ExchangeServer(run_.welcome(), endpoint, allow_remote=allow_remote,
                                 peer_timeout_s=peer_timeout_s, client_wait_s=client_wait_s,

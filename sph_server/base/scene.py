@@ -31,8 +31,8 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sph_server.kernels import KERNEL_CODES
-from sph_server.toml_files import read_toml
+from sph_server.base.kernels import KERNEL_CODES
+from sph_server.base.toml_files import read_toml
 
 #: ``[solver] conduction`` choices (see SolverConfig)
 CONDUCTION_METHODS = ("corrected", "mirror", "cleary_monaghan")
@@ -61,11 +61,11 @@ class PhysicsConfig:
     recoil : bool — recoil pressure on evaporating surface particles (paper §2.2).
     recoil_mode : str — "increment" (default, Δt-consistent Q_s) or "eq4" (paper eq. 4).
     recoil_area : str — A of paper eqs. 2 and 5, and the area the recoil pressure acts on
-        (``sph_server.recoil``): "particle" (default, A = dx^(dim-1), the surface
+        (``sph_server.surface.recoil``): "particle" (default, A = dx^(dim-1), the surface
         patch one particle stands for: the local vapour flux) or "spot" (A = π r_spot², the
         paper's "area of the laser spot at the surface"; needs ``[laser]``).
     evaporation : str — how a particle in the evaporation range loses its vapour
-        (``sph_server.phase_change``): "mass_flux" (default: after every step the vapour
+        (``sph_server.heat.phase_change``): "mass_flux" (default: after every step the vapour
         mass m (h − h_ev0)/H_v, the Chen–Wang mass flux Q_s/H_v integrated over the step,
         leaves the particle with the enthalpy h_ev0 + H_v; the particle is deleted when
         its volume is below 5 % of its initial one or its enthalpy is past h_ev0 + H_v) or
@@ -77,7 +77,7 @@ class PhysicsConfig:
     solid : str — what solid particles (kind 0, phase solid) do. "rigid" (default): they
         stay fixed, act as Adami walls for the melt and only conduct heat — the cheaper
         choice when stress does not matter. "elastic": they move as a thermo-elastic SPH
-        solid (``sph_server.elastic_solid``: Hooke with the Jaumann rate, thermal strain
+        solid (``sph_server.solid.elastic_solid``: Hooke with the Jaumann rate, thermal strain
         alpha_lin (T - T_free) from the state where each particle became solid — the start
         or its solidification — and the artificial stress); the melt sees them as moving
         Adami walls and they take the reaction; walls (kind 2) stay fixed; a particle that
@@ -190,13 +190,13 @@ class SolverConfig:
     heating_fraction : float — heating limit of a scene with a laser or phase change: no
         particle's enthalpy may change by more than this fraction of min(H_f, 100 K c_s) in
         one step, dt <= heating_fraction min(H_f, 100 K c_s) / |dh/dt|max
-        (``sph_server.phase_change.HeatingLimit``). Default 0.1; its error against the
+        (``sph_server.heat.phase_change.HeatingLimit``). Default 0.1; its error against the
         fraction is measured in docs/work_precision.md. In (0, 1].
-    conduction : str — the heat-conduction sum (``sph_server.heat_conduction``):
+    conduction : str — the heat-conduction sum (``sph_server.heat.heat_conduction``):
         ``"corrected"`` (default): Cleary & Monaghan with mirror-image terms at free
         (insulated) surfaces, so the surface layers conduct as the bulk does,
         fixed-temperature particles showing the free field extrapolated through their held
-        value (``sph_server.boundary.wall_temperatures``) instead of that value, and each
+        value (``sph_server.fluid.boundary.wall_temperatures``) instead of that value, and each
         pair normalised by the particles' second kernel moment (+2.1 % conductance in a
         lattice bulk at h = 1.3 dx, where [CM99] is 2.1 % low);
         ``"mirror"``: the same without the normalisation (the bulk is [CM99] bit for bit);
@@ -206,7 +206,7 @@ class SolverConfig:
         (``[physics] solid = "elastic"``; ignored for a rigid one): the solid's stress and
         motion advance in up to this many substeps of its own stable step inside each
         melt step, the melt-solid forces being exchanged at the melt step
-        (``sph_server.simulation.Simulation._multirate_step``).  1 (default): no substeps,
+        (``sph_server.solver.simulation.Simulation._multirate_step``).  1 (default): no substeps,
         the solid's elastic wave limits every step.  "auto": up to 256, so that the melt's
         own limits set dt.  The substeps taken are in ``summary.json``'s
         ``stability.solid_substeps`` (max, mean).
@@ -425,12 +425,12 @@ class CouplingConfig:
     source_follow : "beam" (default) or "none" — what a heat source does when the particles
         in its reach are gone within an interval (evaporated or flowed away): "beam" moves it
         along the beam direction to the first matter below (the rays that were absorbed there
-        go on to the new surface, ``sph_server.heat_sources.follow_beam``); "none" is the
+        go on to the new surface, ``sph_server.heat.heat_sources.follow_beam``); "none" is the
         paper's rule (the source stays at the old centroid, its power is booked as lost).
     exchange_trigger_dx : float — optional: exchange as soon as the surface under the beam
         has moved this fraction of dx since the last trace (mean displacement of the traced
         surface particles within the spot radius, plus what evaporation has eaten of them;
-        ``sph_server.runner.CoupledRun._surface_motion``), ``exchange_interval_s`` apart at
+        ``sph_server.run.runner.CoupledRun._surface_motion``), ``exchange_interval_s`` apart at
         most. Default: none — fixed intervals of ``exchange_interval_s`` (the paper's).
         Checkpoints then come every round(checkpoint_interval / exchange_interval_s) exchanges.
     """
@@ -472,7 +472,7 @@ class DomainConfig:
     symmetry : list of str — symmetry planes through the beam axis, any subset of
         ``["x", "y"]`` (the planes x = 0 and y = 0; in 2D only ``"x"``). The scene then holds
         only the part on the positive side of each plane; mirrored ghost particles stand for
-        the rest (``sph_server.symmetry``), the ray tracer sees the full mirrored surface and
+        the rest (``sph_server.base.symmetry``), the ray tracer sees the full mirrored surface and
         ``summary.json`` reports full-body energies and masses. Every box must lie on the
         positive side (``lower >= 0`` along each plane's axis: a box that crosses a plane is
         an error naming it, never clipped silently), a laser's axis must lie in the planes
@@ -774,7 +774,7 @@ def scene_from_dict(doc: dict, path: str = "<dict>") -> Scene:
 
 def _check_symmetry(domain, dim, boxes, physics, laser, err):
     """Boxes on the positive side of every plane, the beam axis in the planes, no elastic solid."""
-    from sph_server.symmetry import PLANE_AXES
+    from sph_server.base.symmetry import PLANE_AXES
 
     for name in domain.symmetry:
         a = PLANE_AXES[name]

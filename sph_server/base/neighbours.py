@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from sph_server.kernels import distance2
+from sph_server.base.kernels import distance2
 
 
 #: cells searched on each side of a particle's cell; the cell edge is radius / _REACH
@@ -175,7 +175,7 @@ def build_cell_list(x, radius, nbr_idx_buffer=None, n_rows=None):
         (avoids reallocating every rebuild); the returned ``nbr_idx`` is a view of it.
     n_rows : int or None — only the first ``n_rows`` particles get neighbours (all ``n`` are
         searched as neighbours); the rows after them are empty. None: every row (``n``).
-        Symmetry ghosts (``sph_server.symmetry``) are such source-only rows.
+        Symmetry ghosts (``sph_server.base.symmetry``) are such source-only rows.
 
     Returns
     -------

@@ -33,9 +33,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from sph_server.kernels import kernel_w
-from sph_server.particles import HEAT_FIXED, HEAT_FREE
-from sph_server.wcsph import tait_density
+from sph_server.base.kernels import kernel_w
+from sph_server.base.particles import HEAT_FIXED, HEAT_FREE
+from sph_server.fluid.wcsph import tait_density
 
 
 @njit(cache=True)
@@ -167,7 +167,7 @@ def extrapolate_boundary_rows(x, v, rho, p, mobile, rows, nbr_start, nbr_idx, h,
                          gravity, rho0, B, gamma, p_bg, no_slip, out_p, out_rho_eff, out_v_visc)
 
 
-@njit(cache=True)  # serial: a small kernel (see sph_server.integrator.serial_below)
+@njit(cache=True)  # serial: a small kernel (see sph_server.solver.integrator.serial_below)
 def wall_temperatures(x, m, rho, T, heat_bc, nbr_start, nbr_idx, h, kernel, sigma, out_T):
     """Temperature a fixed-temperature particle shows the free ones: the free field
     extrapolated linearly through the held wall value (Morris et al. 1997, eq. (29), there

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sph_server.particles import KIND_WALL
+from sph_server.base.particles import KIND_WALL
 
 __all__ = ["EjectionLimit"]
 
