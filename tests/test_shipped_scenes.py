@@ -5,8 +5,8 @@ from pathlib import Path
 
 import pytest
 
-from sph_server.scene import load_scene
-from sph_server.sweep import load_sweep
+from sph_server.base.scene import load_scene
+from sph_server.run.sweep import load_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = sorted(p for d in ("scenes", "benchmarks/scenes") for p in (ROOT / d).rglob("*.toml")
