@@ -599,7 +599,8 @@ def connect(scheduler: str | None, workers: int | None, cores_per_point: int):
 
 def run_sweep(sweep_file, out, *, scheduler: str | None = None, workers: int | None = None,
               progress: bool = True) -> int:
-    """``keyhole sweep``: run every point not yet done; 0 when all are done, 1 when some failed."""
+    """``keyhole sweep``: run every point not yet done; 0 when all are done, 1 when some failed,
+    130 when Ctrl-C stopped it (at this process or at a point's processes)."""
     sweep = load_sweep(sweep_file)
     if workers is not None and workers < 1:
         raise SweepError(f"--workers must be >= 1, got {workers}")
@@ -649,6 +650,11 @@ def run_sweep(sweep_file, out, *, scheduler: str | None = None, workers: int | N
         client.close()
         if cluster is not None:
             cluster.close()
+    if any(rows[p.index].get("status") == "interrupted" for p in todo):
+        # Ctrl-C reached a point's processes (the terminal signals the whole process group)
+        # before it reached this loop: the sweep was interrupted, not the point failed
+        print(f"keyhole: sweep interrupted; rerun the same command to resume ({out})", file=sys.stderr)
+        return 130
     failed = [i for i, r in rows.items() if r.get("status") != "done"]
     print(f"keyhole: {len(sweep.points) - len(failed)}/{len(sweep.points)} points done"
           + (f", {len(failed)} failed (see sweep.csv)" if failed else "") + f"; results in {out}",
