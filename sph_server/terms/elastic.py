@@ -39,7 +39,8 @@ class ElasticSolid(TermBase):
               Field("T_free", "(n,)", "K"))
 
     def __init__(self, scene, sim):
-        pass
+        """No state of its own: the stress S, rho_free and T_free live on the Simulation,
+        which integrates them (``solver/step.py``); the term only adds their rates."""
 
     def add_rates(self, sim, r):
         p = sim.particles

@@ -17,6 +17,7 @@ DEALER over loopback), ``raytracer-client`` processes, or raw DEALER sockets.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import signal
@@ -409,11 +410,9 @@ def _launch(scene, out, *args):
     most = 0
     try:
         while proc.poll() is None:
-            try:
+            with contextlib.suppress(psutil.Error):   # a child gone between list and read
                 kids = psutil.Process(proc.pid).children(recursive=True)
                 most = max(most, sum("raytracer_client" in " ".join(k.cmdline()) for k in kids))
-            except psutil.Error:
-                pass
             time.sleep(0.1)
         return proc.returncode, proc.stderr.read(), most
     finally:
