@@ -349,8 +349,15 @@ class CouplingConfig:
     source_follow : "beam" (default) or "none" — what a heat source does when the particles
         in its reach are gone within an interval (evaporated or flowed away): "beam" moves it
         along the beam direction to the first matter below (the rays that were absorbed there
-        go on to the new surface, ``sph_server.heat.heat_sources.follow_beam``); "none" is the
+        go on to the new surface, ``sph_server.heat.heat_sources.deposit(..., follow=)``); "none" is the
         paper's rule (the source stays at the old centroid, its power is booked as lost).
+        "none" is retired as a modelling choice and kept only as the paper-literal setting
+        (``scenes/spot_weld_iron_paper.toml``, ``scenes/seam_weld_aluminium_paper.toml`` and
+        the studies in ``benchmarks/scenes/``): with the exchange trigger (f = 0.5) the quarter
+        spot weld with "none" ends 7 % (0.5 ms) and 11 % (1.0 ms) below the deepest-surface
+        band of "beam", one run to 1.0 ms, not shown to converge to the same limit
+        (docs/results.md, "Exchanges at the surface's pace"). A run with "none" and
+        ``exchange_trigger_dx`` says so in ``summary.json`` ``stability.warnings``.
     exchange_trigger_dx : float — optional: exchange as soon as the surface under the beam
         has moved this fraction of dx since the last trace (mean displacement of the traced
         surface particles within the spot radius, plus what evaporation has eaten of them;

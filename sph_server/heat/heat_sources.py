@@ -43,6 +43,16 @@ source with no matter downstream (the beam went through the plate) stays lost. T
 own direction after reflections is not known to the SPH side; the beam axis is the
 approximation (exact for the first hit of a vertical beam on the keyhole floor).
 
+Which rule (``coupling.source_follow``): following the beam is the default; the paper's fixed
+sources (``follow=None``, ``source_follow = "none"``) are retired as a modelling choice and
+kept only for the paper-literal scenes and the studies that undo keyhole's departures. With
+fixed 0.1 ms exchanges they deepen the keyhole by one particle layer per exchange (dx /
+interval, a property of the scheme); with exchanges at the surface's pace
+(``exchange_trigger_dx = 0.5``) the quarter spot weld with fixed sources ends 7 % (0.5 ms) and
+11 % (1.0 ms) below the deepest-surface band of following sources and reaches 500 µm 38 µs
+later, one run to 1.0 ms: not shown to converge to the same limit (docs/results.md,
+"Exchanges at the surface's pace").
+
 In 2D scenes (x in the (x, z) plane, mass per unit depth) the caller maps the extruded
 strip to the plane and converts watts to watts per metre of depth before calling; this
 module only needs centroids in the same dimension as the particles.

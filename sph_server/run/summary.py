@@ -35,6 +35,25 @@ def _stability(st) -> dict:
             **{k: st[k] for k in ("solid_substeps", "solid_mass_scaling") if k in st}}
 
 
+def coupling_warnings(cfg) -> list[str]:
+    """Notices for ``stability.warnings`` about the ``[coupling]`` choices of a run.
+
+    ``source_follow = "none"`` (the paper's fixed heat sources) with ``exchange_trigger_dx``
+    is a rule that is not shown to converge to the limit of the default "beam": on the quarter
+    spot weld at f = 0.5 it ended 7-11 % below that limit's band (docs/results.md, "Exchanges
+    at the surface's pace"; the key's docstring in ``sph_server.base.scene_sections``). With
+    fixed intervals "none" is the paper-literal setting and gets no notice.
+
+    cfg : ``CouplingConfig``. Returns a list of one-line strings (empty: nothing to say).
+    """
+    if cfg.source_follow == "none" and cfg.exchange_trigger_dx is not None:
+        return [f"coupling: source_follow = 'none' with exchange_trigger_dx = "
+                f"{cfg.exchange_trigger_dx:g} is not shown to converge (the paper's fixed "
+                f"sources ended 7-11 % below the band of the default 'beam' on the quarter "
+                f"spot weld; docs/results.md)"]
+    return []
+
+
 def output_summary(run) -> dict:
     """The summary of a run in output windows (no exchange): ``scene``, ``sim_time_s``,
     ``wall_time_s``, ``steps``, ``exchanges`` (0), ``particles_initial``,
@@ -85,6 +104,7 @@ def exchange_summary(run) -> dict:
     warnings = list(st["warnings"])
     if run.recoil is not None and getattr(run.recoil, "unconverged", 0):
         warnings.append(f"recoil: eq. 5 had no root for {run.recoil.unconverged} particle-steps")
+    warnings += coupling_warnings(run.cfg)
     out = {
         "scene": run.scene.name,
         "sim_time_s": sim.t,
