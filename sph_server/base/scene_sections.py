@@ -349,8 +349,9 @@ class CouplingConfig:
     source_follow : "beam" (default) or "none" — what a heat source does when the particles
         in its reach are gone within an interval (evaporated or flowed away): "beam" moves it
         along the beam direction to the first matter below (the rays that were absorbed there
-        go on to the new surface, ``sph_server.heat.heat_sources.deposit(..., follow=)``); "none" is the
-        paper's rule (the source stays at the old centroid, its power is booked as lost).
+        go on to the new surface, ``sph_server.heat.heat_sources.deposit(..., follow=)``);
+        "none" is the paper's rule (the source stays at the old centroid, its power is booked
+        as lost).
         "none" is retired as a modelling choice and kept only as the paper-literal setting
         (``scenes/spot_weld_iron_paper.toml``, ``scenes/seam_weld_aluminium_paper.toml`` and
         the studies in ``benchmarks/scenes/``): with the exchange trigger (f = 0.5) the quarter
