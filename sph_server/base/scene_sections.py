@@ -362,7 +362,7 @@ class CouplingConfig:
     exchange_trigger_dx : float — optional: exchange as soon as the surface under the beam
         has moved this fraction of dx since the last trace (mean displacement of the traced
         surface particles within the spot radius, plus what evaporation has eaten of them;
-        ``sph_server.run.runner.CoupledRun._surface_motion``), ``exchange_interval_s`` apart at
+        ``sph_server.run.surface.BeamSurface.motion_stop``), ``exchange_interval_s`` apart at
         most. Default: none — fixed intervals of ``exchange_interval_s`` (the paper's).
         Checkpoints then come every round(checkpoint_interval / exchange_interval_s) exchanges.
     """
