@@ -26,6 +26,12 @@ change — and that commit says which results moved and by how much.
     python benchmarks/bitwise.py check --set all       # with the quick welds (minutes)
     python benchmarks/bitwise.py record --set all      # after a physics change only
 
+On another platform, record a local reference from a commit you trust and check against it
+(``--hashes FILE``, default ``tests/regression/bitwise_hashes.json``):
+
+    python benchmarks/bitwise.py record --set all --hashes /tmp/here.json   # on main
+    python benchmarks/bitwise.py check --set all --hashes /tmp/here.json    # on the branch
+
 A scene entry ``path@end_time`` runs the scene cut at ``end_time`` seconds (a copy of the TOML
 whose relative material path is made absolute).
 """
@@ -160,9 +166,12 @@ def main(argv=None) -> int:
     ap.add_argument("action", choices=["record", "check"])
     ap.add_argument("--set", choices=sorted(SETS), default="fast")
     ap.add_argument("--scene", action="append", help="only these entries of the set")
+    ap.add_argument("--hashes", type=Path, default=HASH_FILE,
+                    help=f"the hash file to record into / check against (default {HASH_FILE})")
     args = ap.parse_args(argv)
+    hash_file = args.hashes
     entries = [e for e in SETS[args.set] if not args.scene or e in args.scene]
-    stored = json.loads(HASH_FILE.read_text()) if HASH_FILE.exists() else {"scenes": {}}
+    stored = json.loads(hash_file.read_text()) if hash_file.exists() else {"scenes": {}}
     here = platform_id()
     if args.action == "check" and stored.get("platform") != here:
         print(f"bitwise: hashes were made on {stored.get('platform')}, this is {here}: "
@@ -183,8 +192,8 @@ def main(argv=None) -> int:
                 print(f"{'bit for bit' if not d else 'DIFFERS'}: {entry}")
     if args.action == "record":
         stored["platform"] = here
-        HASH_FILE.parent.mkdir(parents=True, exist_ok=True)
-        HASH_FILE.write_text(json.dumps(stored, indent=1, sort_keys=True) + "\n")
+        hash_file.parent.mkdir(parents=True, exist_ok=True)
+        hash_file.write_text(json.dumps(stored, indent=1, sort_keys=True) + "\n")
         return 0
     for f in failures:
         print("bitwise:", f)
