@@ -119,6 +119,13 @@ class FluidConfig:
     delta : float — delta-SPH coefficient. Default 0.1.
     background_pressure : float, Pa — p_bg in the EOS. Default 0.
     g : float, m/s^2 — gravity magnitude. Default 9.81.
+    density_limits : [lo, hi] — valid density range of a moving particle as fractions of
+        rho0, ``0 <= lo < 1 < hi``. In a run with exchanges (a weld) a particle whose
+        integrated density leaves ``[lo rho0, hi rho0]`` is taken out and booked as ejected
+        (mass and m h), as DualSPHysics does with ``RhopOutMin``/``RhopOutMax``
+        (``sph_server.heat.ejection.EjectionLimit``). Default [0.7, 1.3], DualSPHysics'
+        700 / 1300 kg/m³ for water; a wide range such as [0, 1e9] keeps every particle (one
+        that reaches rho <= 0 then stops the run).
     """
 
     rho0: float | None = None
@@ -129,8 +136,14 @@ class FluidConfig:
     delta: float = 0.1
     background_pressure: float = 0.0
     g: float = 9.81
+    density_limits: tuple[float, ...] = (0.7, 1.3)
 
     def validate(self, err):
+        lim = self.density_limits
+        if len(lim) != 2:
+            err("density_limits", f"must be [lo, hi] (fractions of rho0), got {list(lim)}")
+        elif not 0.0 <= lim[0] < 1.0 < lim[1]:
+            err("density_limits", f"must satisfy 0 <= lo < 1 < hi, got {list(lim)}")
         for key in ("rho0", "c0", "gamma", "nu"):
             val = getattr(self, key)
             if val is not None and not val > 0:

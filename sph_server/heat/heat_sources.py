@@ -246,7 +246,11 @@ def deposit(centroids, areas, intensity, x, m, rho, can_receive, out_q, *,
     recv = np.flatnonzero(can_receive)
     if not (np.all(m[recv] > 0) and np.all(rho[recv] > 0)
             and np.all(np.isfinite(m[recv])) and np.all(np.isfinite(rho[recv]))):
-        raise ValueError("m and rho of receiving particles must be positive and finite")
+        ok = (m[recv] > 0) & (rho[recv] > 0) & np.isfinite(m[recv]) & np.isfinite(rho[recv])
+        bad = recv[~ok][:3]
+        raise ValueError(f"m and rho of receiving particles must be positive and finite: "
+                         f"{int(np.count_nonzero(~ok))} are not, e.g. rows {bad.tolist()} with "
+                         f"m = {m[bad].tolist()} kg, rho = {rho[bad].tolist()} kg/m^3")
 
     power = intensity * areas
     kept = (intensity >= threshold) & (areas > 0)

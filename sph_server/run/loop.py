@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -96,7 +97,12 @@ class Run:
         self.k = 0
         r = None
         if resume:
-            self.sim, r = resume_state(self.folder.resume_from, scene, self._restore)
+            self.sim, r = resume_state(self.folder.resume_from, scene, self._restore,
+                                       self.folder.accepted_identity)
+            if self.folder.added_keys:
+                print(f"keyhole: resuming a run written before these settings existed: "
+                      f"{', '.join(self.folder.added_keys)} (recorded in run.json)",
+                      file=sys.stderr, flush=True)
         else:
             self.sim = Simulation.from_scene(scene)
             self.n_initial = self.sim.particles.n
@@ -146,7 +152,7 @@ class Run:
             if self.phase is not None:
                 self.phase.restore(evap[:3])
             if self.ejection is not None and len(evap) > 3:
-                self.ejection.restore(evap[3:6])
+                self.ejection.restore(evap[3:])
             if self.recoil is not None:
                 self.recoil.unconverged = int(r.get("recoil_unconverged", 0))
         self.path = BeamPath(self.scene, sim, self.cfg, r["z0"] if r is not None else None)

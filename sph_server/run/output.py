@@ -217,17 +217,51 @@ _NOT_IDENTITY = {"": ("path", "end_time"), "output": ("checkpoint_interval", "ch
                  "solver": ("memory_limit_GB",)}
 
 
+def _identity_dict(d: dict) -> dict:
+    """The resolved scene ``d`` (``Scene.to_dict``) as plain JSON values, without the
+    settings of ``_NOT_IDENTITY``."""
+    d = json.loads(json.dumps(d, default=str))
+    for section, keys in _NOT_IDENTITY.items():
+        table = d if section == "" else d.get(section, {})
+        for key in keys:
+            table.pop(key, None)
+    return d
+
+
+def _hash(d: dict) -> str:
+    return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
+
+
 def scene_identity(scene) -> str:
     """SHA-256 (hex) of the resolved scene (``Scene.to_dict``, canonical JSON) without the
     settings that leave the results unchanged up to the end time: ``path``, ``end_time`` (a
     run may be resumed to a later end), ``output.checkpoint_interval``,
     ``output.checkpoint_wall_s`` and ``solver.memory_limit_GB``."""
-    d = scene.to_dict()
-    for section, keys in _NOT_IDENTITY.items():
-        table = d if section == "" else d.get(section, {})
-        for key in keys:
-            table.pop(key, None)
-    return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
+    return _hash(_identity_dict(scene.to_dict()))
+
+
+def keys_added_since(old_resolved: dict, scene) -> list[str] | None:
+    """The scene keys this keyhole resolves that a run written by an older one lacks.
+
+    ``old_resolved`` is the ``scene`` table of that run's ``scene_resolved.json``. When every
+    key it has is in ``scene`` with the same value and ``scene`` only adds keys (settings that
+    did not exist when the run was written, at their defaults unless the scene file sets
+    them), returns their dotted names (sorted; empty when the two are the same); otherwise
+    None. A run may then be resumed: its state up to the checkpoint is the older keyhole's,
+    what follows has the added settings (``RunFolder`` records them in ``run.json``)."""
+    old, new = _identity_dict(old_resolved), _identity_dict(scene.to_dict())
+    added: list[str] = []
+
+    def walk(a, b, where):
+        if isinstance(a, dict) and isinstance(b, dict):
+            for k, v in a.items():
+                if k not in b or not walk(v, b[k], f"{where}{k}."):
+                    return False
+            added.extend(f"{where}{k}" for k in b if k not in a)
+            return True
+        return a == b
+
+    return sorted(added) if walk(old, new, "") else None
 
 
 def _file_sha256(path) -> str | None:
@@ -271,6 +305,8 @@ class RunFolder:
         self.resume_from: Path | None = None
         self._clear = False
         self._old: dict | None = None
+        self.accepted_identity = self.identity  # an older keyhole's run: its identity
+        self.added_keys: list[str] = []  # ... and the settings it lacked
         out, run_json = self.out, self.out / RUN_NAME
         if out.exists() and not out.is_dir():
             raise RunFolderError(f"--out {out} is a file, not a folder")
@@ -307,6 +343,11 @@ class RunFolder:
         if force:
             self._clear = True
             return
+        if old_id != self.identity and resume:
+            added = self._keys_added(out, old_id)
+            if added:  # written by an older keyhole that lacked these settings
+                self.added_keys, self.accepted_identity = added, old_id
+                old_id = self.identity
         if old_id != self.identity:
             if resume:
                 raise RunFolderError(
@@ -326,6 +367,17 @@ class RunFolder:
         else:  # it died before its first checkpoint: nothing to continue, start again
             self._clear = True
 
+    def _keys_added(self, out, old_id) -> list[str] | None:
+        """``keys_added_since`` for the run in ``out`` whose identity is ``old_id``, when its
+        ``scene_resolved.json`` is that run's (it hashes to ``old_id``); else None."""
+        try:
+            old_scene = json.loads((out / "scene_resolved.json").read_text())["scene"]
+        except (OSError, ValueError, KeyError, TypeError):
+            return None
+        if not isinstance(old_scene, dict) or _hash(_identity_dict(old_scene)) != old_id:
+            return None
+        return keys_added_since(old_scene, self.scene)
+
     def begin(self) -> None:
         """Clear the old run's files if asked for, create the folder, write ``run.json``."""
         if self._clear:
@@ -341,6 +393,11 @@ class RunFolder:
             "resumed": (list(old.get("resumed", [])) + [_utc_now()]) if old else [],
             "state": "running",
         }
+        added = list(old.get("keys_added", [])) if old else []
+        if self.added_keys:
+            added.append({"resumed": self._record["resumed"][-1], "keys": self.added_keys})
+        if added:
+            self._record["keys_added"] = added
         self._write()
 
     def finish(self, state: str, error: str | None = None) -> None:
@@ -371,13 +428,16 @@ class RunFolder:
                     entry.unlink()
 
 
-def resume_state(ckpt_path, scene, build):
+def resume_state(ckpt_path, scene, build, accepted_identity=None):
     """Read ``ckpt_path`` and rebuild the run with ``build(state, meta)``; every way a
-    checkpoint can fail to fit ``scene`` is a CheckpointError naming the file."""
+    checkpoint can fail to fit ``scene`` is a CheckpointError naming the file.
+    ``accepted_identity``: the identity of a run written by an older keyhole that
+    ``RunFolder`` accepted (``keys_added_since``); default the scene's own."""
     state, meta = read_checkpoint(ckpt_path)
     if meta.get("scene_name") != scene.name:
         raise CheckpointError(f"{ckpt_path} belongs to scene {meta.get('scene_name')!r}, not {scene.name!r}")
-    if meta.get("scene_sha256", scene_identity(scene)) != scene_identity(scene):
+    ok = {scene_identity(scene), accepted_identity or scene_identity(scene)}
+    if meta.get("scene_sha256", scene_identity(scene)) not in ok:
         raise CheckpointError(f"{ckpt_path} was written by another version of scene {scene.name!r} "
                               "(the resolved scenes differ)")
     try:

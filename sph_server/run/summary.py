@@ -105,6 +105,10 @@ def exchange_summary(run) -> dict:
     if run.recoil is not None and getattr(run.recoil, "unconverged", 0):
         warnings.append(f"recoil: eq. 5 had no root for {run.recoil.unconverged} particle-steps")
     warnings += coupling_warnings(run.cfg)
+    if ej is not None and ej.density_out_count:
+        warnings.append(f"fluid: {ej.density_out_count} particles left the valid density range "
+                        f"[{ej.rho_lo:g}, {ej.rho_hi:g}] kg/m^3 (fluid.density_limits) and were "
+                        f"taken out, booked as ejected")
     out = {
         "scene": run.scene.name,
         "sim_time_s": sim.t,
@@ -116,6 +120,7 @@ def exchange_summary(run) -> dict:
         "particles_evaporated": ph.evaporated_count if ph else 0,
         "evaporated_mass_kg": M * ph.evaporated_mass if ph else 0.0,
         "particles_ejected": ej.ejected_count if ej else 0,
+        "particles_density_out": ej.density_out_count if ej else 0,
         "keyhole": run.keyhole,
         "energy": {**{k: v for k, v in b.as_dict().items() if k != "enthalpy_initial_J"},
                    "enthalpy_gain_J": gain, "evaporated_J": evap_J, "ejected_J": ejected_J,

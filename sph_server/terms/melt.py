@@ -73,18 +73,22 @@ class Ejection(TermBase):
 
     def __init__(self, scene, sim):
         lo, hi = box_bounds(scene, all_boxes=True)
-        self.limit = EjectionLimit(lo, hi, margin=20 * sim.dx)
+        f_lo, f_hi = scene.fluid.density_limits
+        self.limit = EjectionLimit(lo, hi, margin=20 * sim.dx,
+                                   rho_lo=f_lo * sim.rho0, rho_hi=f_hi * sim.rho0)
 
     def after_step(self, sim):
         self.limit(sim)
 
     def totals(self) -> list:
+        """[ejected mass kg, energy J, count, taken out for their density] (simulated part)."""
         e = self.limit
-        return [e.ejected_mass, e.ejected_energy, e.ejected_count]
+        return [e.ejected_mass, e.ejected_energy, e.ejected_count, e.density_out_count]
 
     def restore(self, totals):
         e = self.limit
         e.ejected_mass, e.ejected_energy, e.ejected_count = totals[:3]
+        e.density_out_count = int(totals[3]) if len(totals) > 3 else 0  # older checkpoints: 3
 
 
 term("ejection", "none")(lambda scene, sim: None)

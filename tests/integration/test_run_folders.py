@@ -229,3 +229,50 @@ def test_a_checkpoint_that_does_not_fit_the_scene_is_named(tmp_path):
     np.savez(ckpt, checksum=np.frombuffer(_checksum(arrays).encode(), np.uint8), **arrays)
     with pytest.raises(CheckpointError, match=f"{ckpt} does not fit .*rate_a"):
         run_scene(scene, out, resume=True)
+
+
+def _older_keyhole(monkeypatch, key=("fluid", "density_limits")):
+    """Make ``Scene.to_dict`` resolve scenes as a keyhole from before ``key`` existed."""
+    from sph_server.base.scene import Scene
+    to_dict = Scene.to_dict
+
+    def without(self):
+        d = to_dict(self)
+        d[key[0]].pop(key[1])
+        return d
+    monkeypatch.setattr(Scene, "to_dict", without)
+    return to_dict
+
+
+def test_a_run_of_an_older_keyhole_resumes_and_run_json_names_the_added_setting(tmp_path, monkeypatch):
+    """A run written before a setting existed (its resolved scene lacks the key) continues
+    with this keyhole; run.json records which settings were added at which resume."""
+    short, long_ = _scene(tmp_path, "a.toml", end_time=0.005), _scene(tmp_path, "b.toml", end_time=0.01)
+    to_dict = _older_keyhole(monkeypatch)
+    run_scene(short, tmp_path / "part")
+    old = json.loads((tmp_path / "part" / "run.json").read_text())
+    monkeypatch.setattr(type(_load(short)), "to_dict", to_dict)  # this keyhole again
+    s_res = run_scene(long_, tmp_path / "part", resume=True)
+    rec = json.loads((tmp_path / "part" / "run.json").read_text())
+    assert rec["state"] == "done" and rec["scene"]["sha256"] != old["scene"]["sha256"]
+    assert rec["keys_added"] == [{"resumed": rec["resumed"][-1], "keys": ["fluid.density_limits"]}]
+    # the dam break has no exchange window, so the added setting changes nothing: bit for bit
+    s_full = run_scene(long_, tmp_path / "full")
+    assert s_res["steps"] == s_full["steps"]
+    _assert_same_state(tmp_path / "part", tmp_path / "full")
+
+
+def test_a_run_of_an_older_keyhole_with_another_value_is_still_refused(tmp_path, monkeypatch):
+    a, b = _scene(tmp_path, "a.toml"), _scene(tmp_path, "b.toml", end_time=0.02, c0=25.0)
+    to_dict = _older_keyhole(monkeypatch)
+    run_scene(a, tmp_path / "out")
+    monkeypatch.setattr(type(_load(a)), "to_dict", to_dict)
+    before = _snapshot(tmp_path / "out")
+    with pytest.raises(RunFolderError, match="another scene"):
+        run_scene(b, tmp_path / "out", resume=True)
+    assert _snapshot(tmp_path / "out") == before
+
+
+def _load(path):
+    from sph_server.base.scene import load_scene
+    return load_scene(path)
