@@ -57,7 +57,7 @@ def row(s: dict) -> str:
     return (f"| {s['resolution']['dx_m'] * 1e6:.0f} | {s['particles_initial']} | {axial} | {deep} "
             f"| {_f(q['absorbed by 1.0 ms [J]'], '.3f')} / {_f(q['absorbed by 2.0 ms [J]'], '.3f')} "
             f"| {s['evaporated_mass_kg'] * 1e9:.1f} | {s['particles_ejected']} "
-            f"({s.get('particles_density_out', 0)}) | {e['residual_rel']:.1e} | {s['steps']} "
+            f"({s.get('particles_density_out', s['stability'].get('density_out', 0))}) | {e['residual_rel']:.1e} | {s['steps']} "
             f"| {s['wall_time_s'] / 60:.1f} | {s['sim_time_s'] * 1e3:.2f} |")
 
 

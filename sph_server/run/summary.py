@@ -120,12 +120,14 @@ def exchange_summary(run) -> dict:
         "particles_evaporated": ph.evaporated_count if ph else 0,
         "evaporated_mass_kg": M * ph.evaporated_mass if ph else 0.0,
         "particles_ejected": ej.ejected_count if ej else 0,
-        "particles_density_out": ej.density_out_count if ej else 0,
         "keyhole": run.keyhole,
         "energy": {**{k: v for k, v in b.as_dict().items() if k != "enthalpy_initial_J"},
                    "enthalpy_gain_J": gain, "evaporated_J": evap_J, "ejected_J": ejected_J,
                    "residual_rel": residual},
-        "stability": {**_stability(st), "warnings": warnings},
+        "stability": {**_stability(st), "warnings": warnings,
+                      # particles taken out for their density (fluid.density_limits), if any
+                      **({"density_out": ej.density_out_count}
+                         if ej is not None and ej.density_out_count else {})},
         "exchange_log": run.exchanges,
         "resolution": {"dx_m": sim.dx, "h_m": sim.h},
     }
