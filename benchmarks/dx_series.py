@@ -29,6 +29,29 @@ from paper_departures import absorbed_by  # noqa: E402
 TIMES = (0.5e-3, 1.0e-3, 1.5e-3, 2.0e-3)
 
 
+def load(folder) -> dict:
+    """The run's ``summary.json``; for a run cut short (no summary) what its checkpoint holds:
+    the keyhole records, exchanges, book and counters up to the checkpoint's time (the energy
+    residual is not known there and reads –)."""
+    folder = Path(folder)
+    if (folder / "summary.json").is_file():
+        return json.loads((folder / "summary.json").read_text())
+    from sph_server.run.output import read_checkpoint
+
+    state, meta = read_checkpoint(folder / "checkpoint.npz")
+    r = meta["runner"]
+    scene = json.loads((folder / "scene_resolved.json").read_text())["scene"]
+    full = 2 ** len(scene.get("domain", {}).get("symmetry", []))
+    ev = r["evaporated"]  # phase change [mass, energy, count] + ejection [mass, energy, count, ...]
+    return {"scene": scene["name"] + " (to its checkpoint)", "sim_time_s": float(state["scalars"][0]),
+            "keyhole": r["keyhole"], "exchange_log": r["exchanges"],
+            "particles_initial": r["particles_initial"], "resolution": {"dx_m": scene["solver"]["dx"]},
+            "evaporated_mass_kg": full * ev[0], "particles_ejected": int(ev[5]),
+            "particles_density_out": int(ev[6]) if len(ev) > 6 else 0,
+            "energy": {"residual_rel": None}, "steps": meta["stats"]["steps"],
+            "wall_time_s": r["wall_s"], "stability": {}}
+
+
 def quantities(s: dict) -> dict:
     """The compared numbers of one run's summary, by name (None where the run has not got there)."""
     q = {}
@@ -57,7 +80,7 @@ def row(s: dict) -> str:
     return (f"| {s['resolution']['dx_m'] * 1e6:.0f} | {s['particles_initial']} | {axial} | {deep} "
             f"| {_f(q['absorbed by 1.0 ms [J]'], '.3f')} / {_f(q['absorbed by 2.0 ms [J]'], '.3f')} "
             f"| {s['evaporated_mass_kg'] * 1e9:.1f} | {s['particles_ejected']} "
-            f"({s.get('particles_density_out', s['stability'].get('density_out', 0))}) | {e['residual_rel']:.1e} | {s['steps']} "
+            f"({s.get('particles_density_out', s['stability'].get('density_out', 0))}) | {_f(e['residual_rel'], '.1e')} | {s['steps']} "
             f"| {s['wall_time_s'] / 60:.1f} | {s['sim_time_s'] * 1e3:.2f} |")
 
 
@@ -100,7 +123,7 @@ def main(argv=None) -> int:
     if not args:
         print(__doc__.strip().splitlines()[2].strip(), file=sys.stderr)
         return 2
-    summaries = [json.loads((Path(f) / "summary.json").read_text()) for f in args]
+    summaries = [load(f) for f in args]
     print(HEADER)
     for s in summaries:
         print(row(s))
