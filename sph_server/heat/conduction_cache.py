@@ -1,7 +1,10 @@
 """Incremental geometry of the heat conduction sum (``sph_server.heat.heat_conduction``):
 which rows moved or changed their surface plane since a reference copy, and the conduction
 pairs of the rows that did not (:func:`rigid_pairs`), each computed as the pair loops compute
-it, so a loop that takes them from here sums the same numbers in the same order."""
+it, so a loop that takes them from here sums the same numbers in the same order; and which rows
+of a new neighbour list see, bit for bit and in order, the support a row of the old list saw
+(:func:`same_support`), so that a build carries their geometry over (:func:`rigid_pairs`'
+``carry``)."""
 
 from __future__ import annotations
 
@@ -102,7 +105,7 @@ def _rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, ke
 
 
 def rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, kernel, w_norm,
-                want):
+                want, carry=None):
     """The conduction pairs of the free rows in ``want``, listed for a loop that keeps them
     while nothing near those rows moves: every j of row i's neighbour list that conducts
     and lies within 2h, in list order, with ``r2 = |x_ij|^2`` and ``F = (1/r) dW/dr``, and,
@@ -117,14 +120,30 @@ def rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, ker
 
     Returns ``cached (n,) int8`` (the rows listed), ``pair_start (n+1,) int64``, ``pair_j
     (P,) int32``, ``pair_F (P,)``, ``pair_r2 (P,)`` m^2, ``pair_m (P,) int32`` (the pair's
-    mirror term, -1: none), ``mirror_f (M,)``, ``mirror_F (M,)``, ``mirror_r2 (M,)`` m^2."""
+    mirror term, -1: none), ``mirror_f (M,)``, ``mirror_F (M,)``, ``mirror_r2 (M,)`` m^2.
+
+    carry : None or ``(rows (n,) int8, origin (n,) int64, old)`` — the rows of ``want``
+    marked in ``rows`` take their pairs from ``old``, the tuple this function returned for
+    the reference of :func:`same_support` (row i from row ``origin[i]`` of it, j from row i's
+    list): the same numbers as computing them, for rows that :func:`same_support` marked
+    with the planes and whose origin rows were listed and still in use."""
     n = x.shape[0]
     want = np.logical_and(want != 0, heat_bc == HEAT_FREE).astype(np.int8)
     pair_start = np.zeros(n + 1, dtype=np.int64)
     mirror_start = np.zeros(n + 1, dtype=np.int64)
     e1, ei = np.empty(0), np.empty(0, dtype=np.int32)
+    compute = want
+    if carry is not None:
+        rows, origin, old = carry
+        rows = np.logical_and(rows != 0, want != 0).astype(np.int8)
+        compute = np.logical_and(want != 0, rows == 0).astype(np.int8)
+        _, start0, _, F0, r20, m0, mf0, mF0, mr20 = old
+        r2max = support_radius2(h)
+        _carry_pairs(x, heat_bc, nbr_start, nbr_idx, rows, origin, r2max, False, pair_start,
+                     mirror_start, ei, e1, e1, ei, e1, e1, e1, start0, F0, r20, m0, mf0, mF0,
+                     mr20)
     _rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, kernel, w_norm,
-                 want, False, pair_start, mirror_start, ei, e1, e1, ei, e1, e1, e1)
+                 compute, False, pair_start, mirror_start, ei, e1, e1, ei, e1, e1, e1)
     np.cumsum(pair_start, out=pair_start)
     np.cumsum(mirror_start, out=mirror_start)
     P, M = int(pair_start[-1]), int(mirror_start[-1])
@@ -132,7 +151,151 @@ def rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, ker
     pair_F, pair_r2 = np.empty(P), np.empty(P)
     mirror_f, mirror_F, mirror_r2 = np.empty(M), np.empty(M), np.empty(M)
     _rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, kernel, w_norm,
-                 want, True, pair_start, mirror_start, pair_j, pair_F, pair_r2, pair_m,
+                 compute, True, pair_start, mirror_start, pair_j, pair_F, pair_r2, pair_m,
                  mirror_f, mirror_F, mirror_r2)
+    if carry is not None:
+        _carry_pairs(x, heat_bc, nbr_start, nbr_idx, rows, origin, r2max, True, pair_start,
+                     mirror_start, pair_j, pair_F, pair_r2, pair_m, mirror_f, mirror_F,
+                     mirror_r2, start0, F0, r20, m0, mf0, mF0, mr20)
     return (want, pair_start, pair_j, pair_F, pair_r2, pair_m, mirror_f, mirror_F,
             mirror_r2)
+
+
+@njit(cache=True)
+def _next_in_support(x, i, nbr_idx, k, end, r2max):
+    """The first list entry of row i from position k on that lies within 2h (r2 computed as
+    the pair loops compute it); returns (j, next k), j = -1 when the row has no more."""
+    dim = x.shape[1]
+    while k < end:
+        j = nbr_idx[k]
+        k += 1
+        xij0 = x[i, 0] - x[j, 0]
+        xij1 = x[i, 1] - x[j, 1]
+        xij2 = x[i, 2] - x[j, 2] if dim == 3 else 0.0
+        if xij0 * xij0 + xij1 * xij1 + xij2 * xij2 < r2max:
+            return j, k
+    return -1, k
+
+
+@njit(cache=True)
+def _same_bits(xb, mb, rhob, bc, pnb, pdb, j, xb0, mb0, rhob0, bc0, pnb0, pdb0, j0, planes):
+    """Particle j now and particle j0 of the reference hold the same bits in every input of
+    the geometry (x, m, rho, heat_bc; the plane too where ``planes``)."""
+    if mb[j] != mb0[j0] or rhob[j] != rhob0[j0] or bc[j] != bc0[j0]:
+        return False
+    for d in range(xb.shape[1]):
+        if xb[j, d] != xb0[j0, d]:
+            return False
+    if planes:
+        if pdb[j] != pdb0[j0]:
+            return False
+        for d in range(pnb.shape[1]):
+            if pnb[j, d] != pnb0[j0, d]:
+                return False
+    return True
+
+
+@njit(cache=True, parallel=True)
+def _same_support(x, xb, mb, rhob, bc, pnb, pdb, nbr_start, nbr_idx, x0, xb0, mb0, rhob0, bc0,
+                  pnb0, pdb0, start0, idx0, origin, ok, r2max, planes, out):
+    n = out.shape[0]
+    count = 0
+    for i in prange(n):
+        out[i] = 0
+        o = origin[i] if i < origin.shape[0] else -1
+        if o < 0 or ok[o] == 0 or i + 1 >= nbr_start.shape[0]:
+            continue
+        if not _same_bits(xb, mb, rhob, bc, pnb, pdb, i, xb0, mb0, rhob0, bc0, pnb0, pdb0, o,
+                          planes):
+            continue
+        k, end = nbr_start[i], nbr_start[i + 1]
+        k0, end0 = start0[o], start0[o + 1]
+        same = True
+        while True:
+            j, k = _next_in_support(x, i, nbr_idx, k, end, r2max)
+            j0, k0 = _next_in_support(x0, o, idx0, k0, end0, r2max)
+            if j < 0 or j0 < 0:
+                same = j < 0 and j0 < 0
+                break
+            if not _same_bits(xb, mb, rhob, bc, pnb, pdb, j, xb0, mb0, rhob0, bc0, pnb0, pdb0,
+                              j0, planes):
+                same = False
+                break
+        if same:
+            out[i] = 1
+            count += 1
+    return count
+
+
+def same_support(now, ref, origin, ok, r2max, planes, out):
+    """Rows whose conduction support is, bit for bit, the one a reference row had: out[i] = 1
+    where ``o = origin[i] >= 0``, ``ok[o] != 0``, row i now and row o of the reference hold
+    the same x, m, rho and heat_bc (and plane, where ``planes``), and so does every k-th
+    entry within 2h of row i's neighbour list now and of row o's list then, in list order,
+    with as many entries.  Every quantity of the geometry (surface plane, Laplacian
+    normalisation, the rigid pairs) is a function of exactly these numbers in this order,
+    so a row marked here would compute what row o holds (if row o held it for the reference).
+
+    now, ref : (x (n, dim), m (n,), rho (n,), heat_bc (n,) int8, plane_n (n, dim),
+    plane_d (n,), nbr_start, nbr_idx) of the current particles and of the reference (plane
+    arrays may be empty unless ``planes``);  origin : (rows,) int64 — the reference row of
+    each current row, -1: none;  ok : (n_ref,) int8 — reference rows whose quantity holds;
+    r2max : (2h)^2;  out : (n,) int8.  Returns the count of marked rows."""
+    x, m, rho, bc, pn, pd, start, idx = now
+    x0, m0, rho0, bc0, pn0, pd0, start0, idx0 = ref
+    bits = [np.ascontiguousarray(a).view(np.int64) for a in (x, m, rho, x0, m0, rho0)]
+    if planes:
+        pbits = [np.ascontiguousarray(a).view(np.int64) for a in (pn, pd, pn0, pd0)]
+    else:
+        e2, e1 = np.zeros((0, x.shape[1]), dtype=np.int64), np.zeros(0, dtype=np.int64)
+        pbits = [e2, e1, e2, e1]
+    return _same_support(x, bits[0], bits[1], bits[2], bc, pbits[0], pbits[1], start, idx,
+                         x0, bits[3], bits[4], bits[5], bc0, pbits[2], pbits[3], start0, idx0,
+                         origin, ok, r2max, planes, out)
+
+
+@njit(cache=True, parallel=True)
+def _carry_pairs(x, heat_bc, nbr_start, nbr_idx, carry, origin, r2max, write, pair_start,
+                 mirror_start, pair_j, pair_F, pair_r2, pair_m, mirror_f, mirror_F, mirror_r2,
+                 start0, F0, r20, m0, mf0, mF0, mr20):
+    """Count (``write`` False) or write the pairs of the ``carry`` rows from the reference
+    lists of their origin rows: j from the row's list now (its conducting entries within 2h,
+    in order: those of the origin row, :func:`same_support`), the rest copied (a row's mirror
+    terms are consecutive, in the order of its pairs)."""
+    n = carry.shape[0]
+    for i in prange(n):
+        if carry[i] == 0:
+            continue
+        o = origin[i]
+        if not write:
+            pair_start[i + 1] = start0[o + 1] - start0[o]
+            nm = 0
+            for p0 in range(start0[o], start0[o + 1]):
+                if m0[p0] >= 0:
+                    nm += 1
+            mirror_start[i + 1] = nm
+            continue
+        p = pair_start[i]
+        p0 = start0[o]
+        q = mirror_start[i]
+        k, end = nbr_start[i], nbr_start[i + 1]
+        while True:
+            j, k = _next_in_support(x, i, nbr_idx, k, end, r2max)
+            if j < 0:
+                break
+            if heat_bc[j] == HEAT_ADIABATIC:
+                continue
+            pair_j[p] = j
+            pair_F[p] = F0[p0]
+            pair_r2[p] = r20[p0]
+            q0 = m0[p0]
+            if q0 >= 0:
+                pair_m[p] = q
+                mirror_f[q] = mf0[q0]
+                mirror_F[q] = mF0[q0]
+                mirror_r2[q] = mr20[q0]
+                q += 1
+            else:
+                pair_m[p] = -1
+            p += 1
+            p0 += 1

@@ -334,6 +334,8 @@ class Simulation(ArraysMixin, StepMixin):
     # ------------------------------------------------------------------ neighbours
     def _rebuild_neighbours(self):
         radius = self.support + self.skin
+        for term in self.terms:
+            term.before_rebuild(self)
         if self.ghosts is not None:
             self._clear_ghosts()
             self.ghosts.fold_back(self._real)

@@ -21,6 +21,8 @@ The protocol (:class:`Term`; :class:`TermBase` gives the no-op defaults):
   particles are those the step integrated (energy booking).
 * ``on_permute(order)`` — particles were reordered or deleted (new row r = old row
   ``order[r]``): per-particle state of the term follows.
+* ``before_rebuild(sim)`` — a neighbour build is about to start (the old list and order are
+  still there; the rows are then reordered, ``on_permute``, and the list rebuilt).
 
 ``sph_server.terms.catalogue`` imports the modules that register the terms; ``docs/
 internals.md`` says how to add one.
@@ -75,6 +77,7 @@ class Term(Protocol):
     def book_step(self, sim, dt: float) -> None: ...
     def after_step(self, sim) -> None: ...
     def on_permute(self, order: np.ndarray) -> None: ...
+    def before_rebuild(self, sim) -> None: ...
 
 
 class TermBase:
@@ -98,6 +101,9 @@ class TermBase:
         return None
 
     def on_permute(self, order) -> None:
+        return None
+
+    def before_rebuild(self, sim) -> None:
         return None
 
 

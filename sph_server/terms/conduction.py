@@ -17,7 +17,14 @@ the phase), and then, at the following evaluations, only for the rows whose inpu
 from those of that computation
 (:class:`StaticRows`: a row keeps its plane while no particle of its neighbour list has moved,
 its normalisation while no neighbour's plane can have changed) — the same numbers as computing
-every row, since an unchanged row's sums see the same values in the same order.  With the melt
+every row, since an unchanged row's sums see the same values in the same order.  A neighbour
+build reorders the rows and lists them anew, yet most rows' supports stay what they were: at
+the first evaluation after a build, a row whose entries within 2h hold the same bits (x, m,
+rho, heat_bc; for the normalisation and the pairs also the planes) in the same order as those
+of its old row at the last full computation, and whose old row still held that computation,
+takes its plane, normalisation and listed pairs from there
+(:func:`sph_server.heat.conduction_cache.same_support`, :meth:`Conduction.before_rebuild`);
+only the others are computed.  With the melt
 on, the conduction sum runs inside the melt's pair loop (``sph_server.fluid.wcsph.fluid_rates``,
 one pass over the pairs); this term then only prepares its inputs, among them the pairs of the
 rigid rows (:func:`sph_server.heat.conduction_cache.rigid_pairs`: distances and kernel
@@ -30,9 +37,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from sph_server.base.kernels import support_radius2
 from sph_server.base.neighbours import rows_touching
 from sph_server.fluid.boundary import wall_temperatures
-from sph_server.heat.conduction_cache import mark_changed, plane_changed, rigid_pairs
+from sph_server.heat.conduction_cache import mark_changed, plane_changed, rigid_pairs, same_support
 from sph_server.heat.heat_conduction import (diffusion_dt, heat_rates, laplacian_normalisation,
                                              surface_planes)
 from sph_server.solver.integrator import SERIAL_BELOW_PAIR_ROWS, serial_below
@@ -126,6 +134,86 @@ class Conduction(TermBase):
         e1, ei = np.zeros(0), np.zeros(0, dtype=np.int32)
         self.pairs = (_NO_ROWS, np.zeros(1, dtype=np.int64), ei, e1, e1, ei, e1, e1, e1)
         self._cached = _NO_ROWS
+        self._carried = None  # what a neighbour build may carry over (before_rebuild)
+        self._pending_carry = None
+        #: rows carried at the last build: planes, normalisations, listed pairs (of n)
+        self.carried = (0, 0, 0, 0)
+
+    #: carry the geometry of the rows whose support a neighbour build left as it was
+    #: (:meth:`before_rebuild`); False: every row is computed after every build
+    carry = True
+
+    def before_rebuild(self, sim):
+        """Keep what the next evaluation needs to carry rows across the build: the list, the
+        normalisation and which rows still hold the reference computation (module docstring
+        of :mod:`sph_server.heat.conduction_cache`, :func:`same_support`)."""
+        st = self.static
+        self._carried = None
+        if not (self.carry and sim.heat_normalised and getattr(sim, "_geometry_valid", False)
+                and st.plane_d is not None and sim.nbr_start is not None
+                and st.x.shape[0] == sim.particles.n):
+            return
+        nnz = int(sim.nbr_start[-1])
+        self._carried = {
+            "build": sim.stats.neighbour_builds + 1, "n_real": sim._real.n, "order": None,
+            "start": sim.nbr_start.copy(), "idx": sim.nbr_idx[:nnz].copy(),
+            "norm_c": sim.norm_c.copy(), "near1": st.near1, "near2": st.near2,
+            "in_use": self.pairs[0] if self.pairs[0].shape[0] == st.x.shape[0] else None,
+            "pairs": self.pairs,
+            "ref": (st.x, st.m, st.rho, st.bc, st.plane_n, st.plane_d)}
+
+    def on_permute(self, order):
+        c = self._carried
+        if c is not None:  # new row r = old row order[r], composed over the build
+            c["order"] = order if c["order"] is None else c["order"][order]
+
+    def _carry_masks(self, sim):
+        """The rows whose plane and whose normalisation the build carries (int8 masks of
+        n rows) and their origin rows, or None (nothing to carry)."""
+        c, self._carried = self._carried, None
+        if (c is None or c["build"] != sim.stats.neighbour_builds
+                or sim._real.n != c["n_real"]):
+            return None
+        p = sim.particles
+        n_real = sim._real.n
+        order = c["order"]
+        origin = np.arange(n_real, dtype=np.int64) if order is None else np.asarray(order, np.int64)
+        if origin.shape[0] != n_real:
+            return None
+        x0, m0, rho0, bc0, pn0, pd0 = c["ref"]
+        ref = (x0, m0, rho0, bc0, pn0, pd0, c["start"], c["idx"])
+        now = (p.x, p.m, p.rho, p.heat_bc, sim.plane_n, sim.plane_d, sim.nbr_start, sim.nbr_idx)
+        r2max = support_radius2(sim.h)
+        plane_rows = np.empty(p.n, dtype=np.int8)
+        with serial_below(p.n, SERIAL_BELOW_PAIR_ROWS):
+            same_support(now, ref, origin, (c["near1"] == 0).view(np.int8), r2max, False,
+                         plane_rows)
+        return dict(c, origin=origin, now=now, ref_lists=ref, r2max=r2max, plane_rows=plane_rows)
+
+    def _carry_planes(self, sim, carry):
+        """Planes of the carried rows from the reference (rows not carried were computed)."""
+        rows = np.flatnonzero(carry["plane_rows"])
+        o = carry["origin"][rows]
+        pn0, pd0 = carry["ref"][4], carry["ref"][5]
+        sim.plane_n[rows] = pn0[o]
+        sim.plane_d[rows] = pd0[o]
+
+    def _carry_norm(self, sim, carry):
+        """Mark the rows whose normalisation is carried (their support and its planes as in
+        the reference, the origin's normalisation from it) and copy it; returns the mask of
+        the rows to compute."""
+        p = sim.particles
+        rows = np.empty(p.n, dtype=np.int8)
+        with serial_below(p.n, SERIAL_BELOW_PAIR_ROWS):
+            same_support(carry["now"], carry["ref_lists"], carry["origin"],
+                         (carry["near2"] == 0).view(np.int8), carry["r2max"], True, rows)
+        carry["norm_rows"] = rows
+        idx = np.flatnonzero(rows)
+        sim.norm_c[idx] = carry["norm_c"][carry["origin"][idx]]
+        todo = (rows == 0).view(np.int8)
+        if sim.ghosts is not None:
+            todo[sim._real.n:] = 0  # ghost rows: copies of their sources
+        return todo
 
     def add_rates(self, sim, r):
         p = sim.particles
@@ -133,9 +221,15 @@ class Conduction(TermBase):
         st = self.static
         T_cond = p.T
         full = not sim._geometry_valid
+        carry = None
         if full:
+            carry = self._carry_masks(sim) if self._carried is not None else None
             st.reset(p)
             rows1 = rows2 = None  # every row
+            if carry is not None:
+                rows1 = (carry["plane_rows"] == 0).view(np.int8)
+                if gh is not None:
+                    rows1[sim._real.n:] = 0  # ghost rows: copies of their sources
             geometry = sim.heat_corrected
         else:
             grew = st.update(p, sim.nbr_start, sim.nbr_idx)
@@ -145,6 +239,8 @@ class Conduction(TermBase):
             with serial_below(st.n1, SERIAL_BELOW_PAIR_ROWS):  # few rows: one thread
                 surface_planes(p.x, p.m, p.rho, p.heat_bc, sim.nbr_start, sim.nbr_idx, sim.h,
                                sim.kernel, sim.w_norm, sim.plane_n, sim.plane_d, rows1)
+            if carry is not None:
+                self._carry_planes(sim, carry)
             if gh is not None:  # ghost rows have no neighbour list: their planes are their sources'
                 gh.copy_vector(sim.plane_n)
                 gh.copy_scalar(sim.plane_d)
@@ -161,6 +257,8 @@ class Conduction(TermBase):
                 gh.copy_scalar(sim.T_cond)
             T_cond = sim.T_cond
         if geometry and sim.heat_normalised:
+            if carry is not None:
+                rows2 = self._carry_norm(sim, carry)
             with serial_below(st.n2, SERIAL_BELOW_PAIR_ROWS):
                 laplacian_normalisation(p.x, p.m, p.rho, p.heat_bc, sim.plane_n, sim.plane_d,
                                         sim.nbr_start, sim.nbr_idx, sim.h, sim.kernel,
@@ -174,6 +272,17 @@ class Conduction(TermBase):
                 rows_touching(sim.moving, sim.nbr_start, sim.nbr_idx, ring)
                 rows_touching(ring.copy(), sim.nbr_start, sim.nbr_idx, ring)
                 self._pending_want = (ring == 0).astype(np.int8)
+                self._pending_carry = None
+                if carry is not None and carry["in_use"] is not None:
+                    keep = np.zeros(p.n, dtype=np.int8)
+                    n_real = sim._real.n
+                    np.logical_and(carry["norm_rows"][:n_real] != 0,
+                                   carry["in_use"][carry["origin"]] != 0,
+                                   out=keep[:n_real].view(bool))
+                    self._pending_carry = (keep, carry["origin"], carry["pairs"])
+                    self.carried = (int(np.count_nonzero(carry["plane_rows"])),
+                                    int(np.count_nonzero(carry["norm_rows"])),
+                                    int(np.count_nonzero(keep)), p.n)
                 self._list_pairs(sim)
             sim._geometry_valid = True
         self.T = T_cond  # the temperatures the pair sum uses (the melt's loop reads them)
@@ -186,7 +295,8 @@ class Conduction(TermBase):
         p = sim.particles
         cached, *lists = rigid_pairs(p.x, p.m, p.rho, p.heat_bc, sim.plane_n, sim.plane_d,
                                      sim.nbr_start, sim.nbr_idx, sim.h, sim.kernel,
-                                     sim.w_norm, self._pending_want)
+                                     sim.w_norm, self._pending_want, self._pending_carry)
+        self._pending_carry = None
         self._cached = cached
         self.pairs = (cached.copy(), *lists)
 
