@@ -15,6 +15,7 @@ deterministic and independent of the thread count.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -100,8 +101,9 @@ def _bin_particles(keys, ncell_total, cell_start, cell_particles):
 
 @njit(cache=True)
 def _scan_row(i, x, r2max, lo, edge, ncell, reach, cell_start, cell_particles, out_idx, pos,
-              write):
-    """Count (write=False) or write (write=True) the neighbours of i; returns the count.
+              write, cap):
+    """Count (write=False) or write (write=True; at out_idx[pos:], not past out_idx[cap - 1])
+    the neighbours of i; returns the count.
 
     The neighbours lie in the block of (2 reach + 1)^dim cells around i's cell (cell edge
     >= radius / reach).  Cell keys run x fastest, so the cells along x of each (y, z) row of
@@ -140,7 +142,7 @@ def _scan_row(i, x, r2max, lo, edge, ncell, reach, cell_start, cell_particles, o
                     d2 = xi2 - x[j, 2]
                     r2 += d2 * d2
                 if r2 < r2max:
-                    if write:
+                    if write and pos + count < cap:
                         out_idx[pos + count] = j
                     count += 1
     return count
@@ -152,16 +154,33 @@ def _count_rows(x, r2max, lo, edge, ncell, reach, cell_start, cell_particles, co
     dummy = np.empty(0, dtype=np.int32)
     for i in prange(n):
         counts[i] = _scan_row(i, x, r2max, lo, edge, ncell, reach, cell_start, cell_particles,
-                              dummy, 0, False)
+                              dummy, 0, False, 0)
 
 
 @njit(cache=True, parallel=True)
 def _fill_rows(x, r2max, lo, edge, ncell, reach, cell_start, cell_particles, nbr_start,
                nbr_idx):
     n = nbr_start.shape[0] - 1
+    cap = nbr_idx.shape[0]
     for i in prange(n):
         _scan_row(i, x, r2max, lo, edge, ncell, reach, cell_start, cell_particles,
-                  nbr_idx, nbr_start[i], True)
+                  nbr_idx, nbr_start[i], True, cap)
+
+
+@njit(cache=True)
+def _fill_serial(x, r2max, lo, edge, ncell, reach, cell_start, cell_particles, nbr_start,
+                 nbr_idx, rows):
+    """Count and write rows 0..rows-1 in one pass, one after another (one thread): the list
+    of :func:`_count_rows` + :func:`_fill_rows`; returns its length, or -1 when it does not
+    fit in nbr_idx (nothing past its end is written)."""
+    cap = nbr_idx.shape[0]
+    pos = 0
+    for i in range(rows):
+        nbr_start[i] = pos
+        pos += _scan_row(i, x, r2max, lo, edge, ncell, reach, cell_start, cell_particles,
+                         nbr_idx, pos, True, cap)
+    nbr_start[rows] = pos
+    return pos if pos <= cap else -1
 
 
 def build_cell_list(x, radius, nbr_idx_buffer=None, n_rows=None):
@@ -206,8 +225,15 @@ def build_cell_list(x, radius, nbr_idx_buffer=None, n_rows=None):
     cell_start = np.empty(ncell_total + 1, dtype=np.int64)
     cell_particles = np.empty(n, dtype=np.int64)
     _bin_particles(keys, ncell_total, cell_start, cell_particles)
-    counts = np.empty(rows, dtype=np.int64)
     r2max = float(radius) ** 2
+    if nbr_idx_buffer is not None and numba.get_num_threads() == 1:
+        # one thread: one pass into the buffer (the rows of count + fill, half the distances)
+        nnz = _fill_serial(x, r2max, lo, edge, ncell, _REACH, cell_start, cell_particles,
+                           nbr_start, nbr_idx_buffer, rows)
+        if nnz >= 0:
+            nbr_start[rows + 1:] = nnz
+            return nbr_start, nbr_idx_buffer[:nnz]
+    counts = np.empty(rows, dtype=np.int64)
     _count_rows(x, r2max, lo, edge, ncell, _REACH, cell_start, cell_particles, counts)
     np.cumsum(counts, out=nbr_start[1:rows + 1])
     nbr_start[rows + 1:] = nbr_start[rows]

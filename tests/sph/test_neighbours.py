@@ -69,3 +69,26 @@ def test_cell_order_is_a_permutation_that_groups_cells():
     order = cell_order(x, 0.1)
     assert sorted(order.tolist()) == list(range(500))
     _check(x[order], 0.1)
+
+
+@pytest.mark.parametrize("n_rows", [None, 1500])
+def test_one_pass_build_gives_the_two_pass_list(n_rows):
+    """With one numba thread and a buffer, the list is written in one pass
+    (``_fill_serial``): the same arrays as the parallel count + fill; a buffer too small for
+    it falls back to the two passes (same list, a new array)."""
+    import numba
+
+    x = np.random.default_rng(3).uniform(0.0, 1.0, (2000, 3))
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        s1, i1 = build_cell_list(x, 0.12, np.empty(10**6, dtype=np.int32), n_rows)
+        small = np.empty(100, dtype=np.int32)
+        s3, i3 = build_cell_list(x, 0.12, small, n_rows)
+    finally:
+        numba.set_num_threads(threads)
+    s2, i2 = build_cell_list(x, 0.12, None, n_rows)  # no buffer: the two passes
+    assert np.array_equal(s1, s2) and np.array_equal(i1, i2)
+    assert np.array_equal(s3, s2) and np.array_equal(i3, i2) and not np.shares_memory(i3, small)
+    if n_rows is not None:
+        assert s1[n_rows] == s1[-1]  # the rows past n_rows are empty
