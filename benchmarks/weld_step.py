@@ -197,7 +197,7 @@ def main(argv=None) -> int:
     if args.threads:
         import sph_server.run.loop as run_loop
 
-        run_loop.choose_threads = lambda n: numba.set_num_threads(args.threads)
+        run_loop.choose_threads = lambda n, own=0.0: numba.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory(prefix="keyhole-weldstep-") as tmp:
         tmp = Path(tmp)
         scene_path = _scene_copy(f"{args.scene}@{args.end}", tmp)

@@ -43,12 +43,46 @@ from sph_server.terms import coupled_scene
 from sph_server.terms.laser_heating import EnergyBook
 
 
-def choose_threads(n: int) -> None:
-    """One numba thread below 20 000 particles: the parallel kernels' start-up costs more
-    than they gain there (measured 2.7x slower on a loaded 2-core machine at 4000 particles)."""
+#: below this many particles a run takes one numba thread: the parallel kernels' start-up
+#: costs more than they gain there (measured 2.7x slower on a loaded 2-core machine at 4000
+#: particles)
+THREADS_FROM = 20_000
+
+
+def thread_count(n: int, max_threads: int, cpus: int, load_others: float) -> int:
+    """Numba threads for a run of ``n`` particles: 1 below :data:`THREADS_FROM`; above it one
+    per core the other jobs leave idle, ``round(cpus - load_others)``, at least 1 and at most
+    ``max_threads``.  A thread that has to share its core waits at every parallel region's end
+    for the slowest one: on 2 cores with another job beside it, 2 threads made the weld step
+    1.7-1.9x slower than 1 (issue 16; benchmarks/README.md, "Threads under load").
+
+    cpus : the cores this process may run on;  load_others : runnable jobs other than this run
+    (the 1-minute load average less what the run itself adds)."""
+    if n < THREADS_FROM or max_threads <= 1:
+        return 1
+    idle = int(math.floor(cpus - load_others + 0.5))
+    return max(1, min(max_threads, idle))
+
+
+def choose_threads(n: int, own: float = 0.0) -> int:
+    """Set the numba threads for ``n`` particles by :func:`thread_count` from this machine's
+    cores (``os.sched_getaffinity``) and 1-minute load average, of which ``own`` is this run's
+    (0 before it starts: the load then counts only the others); returns the count."""
+    import os
+
     import numba
 
-    numba.set_num_threads(1 if n < 20_000 else numba.config.NUMBA_NUM_THREADS)
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        cpus = os.cpu_count() or 1
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):  # no load average: as if the machine were idle
+        load = 0.0
+    k = thread_count(n, numba.config.NUMBA_NUM_THREADS, cpus, max(0.0, load - own))
+    numba.set_num_threads(k)
+    return k
 
 
 class Run:
@@ -206,6 +240,8 @@ class Run:
         while self._more():
             t_k, t_next = self._window()
             rec = self._begin_window(server, t_k)
+            if self.exchange:  # the load changes over a long run: threads again each window
+                choose_threads(sim.particles.n, own=1.0)
             steps0 = sim.stats.steps
             self._advance(t_next, stop=self._stop())
             self._end_window(rec, t_k, t_next, steps0, on_progress)
