@@ -17,7 +17,12 @@ per scene and variant, from ``summary.json`` and the children's CPU time
 * the answers: the keyhole depth at the end (``summary.json``'s last ``keyhole`` entry), the
   absorbed energy, the surface bulge (the rise ``z + dx/2`` of the never-melted solid
   particles of the top layer, ``z > -dx``: max and mean, from ``final_particles.npz``) and
-  the largest von Mises stress ``sqrt(3/2 S:S)`` of the solid (``checkpoint.npz``).
+  the largest von Mises stress ``sqrt(3/2 S:S)`` of the solid (``checkpoint.npz``), the share
+  of the solid above 5 GPa, and the count of matter particles (kind 0) below the top face of
+  the wall (a plate that came apart, or melt that ran down past the plate).
+
+``--support`` sets ``[physics] solid_support`` of the elastic runs (``clamp``, the default, or
+``contact``: the frictionless contact of ``sph_server.solid.elastic_solid``).
 
 ``--rigid-seeds N`` adds N rigid runs with other ray seeds: the table's spread row is the
 Monte-Carlo scatter of each answer.  With ``--mass-scaling`` given several times (``[solver] solid_mass_scaling = s``, default 1)
@@ -66,9 +71,10 @@ SCENES = {
 
 
 def scene_text(name: str, end: float, elastic: bool, substeps: str, mass_scaling: float = 1.0,
-               seed: int = 0) -> str:
-    """The TOML of scene ``name`` cut to ``end`` s, rigid or elastic (with ``solid_substeps``
-    and ``solid_mass_scaling``), its ray tracer's ``[laser] seed`` set when not 0."""
+               seed: int = 0, support: str = "clamp") -> str:
+    """The TOML of scene ``name`` cut to ``end`` s, rigid or elastic (with ``solid_substeps``,
+    ``solid_mass_scaling`` and ``[physics] solid_support``), its ray tracer's ``[laser] seed``
+    set when not 0."""
     path, edit = SCENES[name]
     text = (ROOT / path).read_text()
     if edit is not None:
@@ -80,7 +86,7 @@ def scene_text(name: str, end: float, elastic: bool, substeps: str, mass_scaling
         raise SystemExit(f"{path}: no end_time line")
     if elastic:
         sub = substeps if substeps == "auto" else int(substeps)
-        for section, line in (("physics", 'solid = "elastic"'),
+        for section, line in (("physics", f'solid = "elastic"\nsolid_support = "{support}"'),
                               ("solver", f"solid_substeps = {json.dumps(sub)}\n"
                                          f"solid_mass_scaling = {float(mass_scaling)!r}")):
             text, n = re.subn(rf"(?m)^\[{section}\]\s*$", f"[{section}]\n{line}", text)
@@ -123,8 +129,9 @@ def run_one(text: str, folder: Path) -> dict:
 
 
 def answers(out: Path, summary: dict) -> dict:
-    """Depth (m), absorbed energy (J), surface bulge max / mean (m) and the largest von Mises
-    stress of the solid (Pa) of a finished run in ``out`` (module docstring)."""
+    """Depth (m), absorbed energy (J), surface bulge max / mean (m), the largest von Mises
+    stress of the solid (Pa), its share above 5 GPa and the matter below the wall's top face
+    of a finished run in ``out`` (module docstring)."""
     kh = summary.get("keyhole") or []
     f = np.load(out / "final_particles.npz")
     dx = float(f["dx"])
@@ -133,6 +140,7 @@ def answers(out: Path, summary: dict) -> dict:
     rise = f["x"][top, 2] + 0.5 * dx
     ck = np.load(out / "checkpoint.npz")
     vm = {"": 0.0, "_top": 0.0, "_bottom": 0.0}
+    above = 0.0
     if "solid_S" in ck.files and solid.any():
         S = ck["solid_S"][solid]
         z = f["x"][solid, 2]
@@ -141,10 +149,15 @@ def answers(out: Path, summary: dict) -> dict:
         # the upper half of the plate (the heated side) and its lowest layer (on the clamp)
         vm = {"": float(vms.max()), "_top": float(vms[z > 0.5 * z_lo].max(initial=0.0)),
               "_bottom": float(vms[z < z_lo + dx].max(initial=0.0))}
+        above = float(np.mean(vms > 5e9))
+    walls = f["kind"] == 2
+    face = f["x"][walls, 2].max() + 0.5 * dx if walls.any() else -np.inf  # the wall's top face
+    below = int(np.count_nonzero((f["kind"] == 0) & (f["x"][:, 2] < face)))
     return {"depth_m": kh[-1]["depth_m"] if kh else 0.0,
             "absorbed_J": summary["energy"].get("absorbed_J", 0.0),
             "bulge_max_m": float(rise.max()) if rise.size else 0.0,
             "bulge_mean_m": float(rise.mean()) if rise.size else 0.0,
+            "solid_above_5GPa": above, "matter_below_wall_top": below,
             **{f"von_mises{k}_max_Pa": v for k, v in vm.items()}}
 
 
@@ -153,7 +166,9 @@ ANSWERS = [("depth_m", "depth", 1e6, "um"), ("absorbed_J", "absorbed", 1e3, "mJ"
            ("bulge_max_m", "bulge max", 1e6, "um"), ("bulge_mean_m", "bulge mean", 1e6, "um"),
            ("von_mises_max_Pa", "von Mises max", 1e-6, "MPa"),
            ("von_mises_top_max_Pa", "vM max, upper half", 1e-6, "MPa"),
-           ("von_mises_bottom_max_Pa", "vM max, lowest layer", 1e-6, "MPa")]
+           ("von_mises_bottom_max_Pa", "vM max, lowest layer", 1e-6, "MPa"),
+           ("solid_above_5GPa", "solid > 5 GPa", 100.0, "%"),
+           ("matter_below_wall_top", "matter below the wall's top", 1.0, "particles")]
 
 
 def convergence_table(name: str, res: dict, values: list) -> str:
@@ -204,6 +219,8 @@ def main(argv=None) -> int:
     ap.add_argument("--substeps", default="auto", help='solid_substeps: N or "auto"')
     ap.add_argument("--mass-scaling", type=float, action="append", default=None,
                     help="solid_mass_scaling s of the elastic runs (repeatable; default 1)")
+    ap.add_argument("--support", choices=["clamp", "contact"], default="clamp",
+                    help="[physics] solid_support of the elastic runs (default clamp)")
     ap.add_argument("--rigid-seeds", type=int, default=0,
                     help="more rigid runs with [laser] seed = 1..N: the Monte-Carlo scatter")
     ap.add_argument("--out", default=None, help="folder for the runs (default: a temporary one)")
@@ -223,7 +240,7 @@ def main(argv=None) -> int:
                     + [(f"rigid_seed{k}", False, 1.0, k) for k in range(1, args.rigid_seeds + 1)]
                     + [(f"elastic_s{s:g}", True, s, 0) for s in scalings])
         for variant, elastic, s, seed in variants:
-            text = scene_text(name, args.end, elastic, args.substeps, s, seed)
+            text = scene_text(name, args.end, elastic, args.substeps, s, seed, args.support)
             res[variant] = run_one(text, base / name / variant)
             r = res[variant]
             if "error" in r:
@@ -242,6 +259,7 @@ def main(argv=None) -> int:
         tables.append(convergence_table(name, res, scalings))
         print(tables[-1], flush=True)
     record = {"end_time": args.end, "substeps": args.substeps, "mass_scaling": scalings,
+              "support": args.support,
               "scenes": results, "tables": tables, "load_avg": os.getloadavg(),
               "cpus": os.cpu_count()}
     if args.json:

@@ -61,6 +61,11 @@ class PhysicsConfig:
         instability [GMS01 sect. 4]; 0 switches it off. Default 0.3.
     solid_viscosity : float — Monaghan's alpha for solid-solid pairs (with the elastic wave
         speed). Default 0.5.
+    solid_support : str — what the walls (kind 2) are to an elastic solid
+        (``sph_server.solid.elastic_solid``): "clamp" (default: the solid's face on a wall is
+        bonded to it, a mirror of each solid particle held at the wall's velocity) or
+        "contact" (frictionless penalty contact as in SPHinXsys: the solid may slide along
+        its support and lift off it; its face there is a free surface otherwise).
     """
 
     fluid: bool = True
@@ -82,10 +87,13 @@ class PhysicsConfig:
     solid_T_ref: float | None = None
     solid_artificial_stress: float = 0.3
     solid_viscosity: float = 0.5
+    solid_support: str = "clamp"
 
     def validate(self, err):
         if self.solid not in ("rigid", "elastic"):
             err("solid", f"must be 'rigid' or 'elastic', got {self.solid!r}")
+        if self.solid_support not in ("clamp", "contact"):
+            err("solid_support", f"must be 'clamp' or 'contact', got {self.solid_support!r}")
         if self.solid_T_ref is not None and not (self.solid_T_ref > 0
                                                  and math.isfinite(self.solid_T_ref)):
             err("solid_T_ref", f"must be > 0 K and finite, got {self.solid_T_ref}")

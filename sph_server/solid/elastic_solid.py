@@ -53,16 +53,22 @@ Two users of the kernels:
     with the melt's c0, alpha and nu — the same numbers ``sph_server.fluid.wcsph`` uses for the
     wall's force on the liquid).  Approximation: p~_i is Adami's eq. (27) for a wall at
     rest (``a_w = 0``), the solid's own acceleration is left out of the extrapolation;
-  - a fixed particle ``j`` (a wall, kind 2): a mirror of ``i`` held at ``v_j`` — it
+  - a fixed particle ``j`` (a wall, kind 2), by ``[physics] solid_support``:
+    ``"clamp"`` (default): a mirror of ``i`` held at ``v_j`` — it
     carries ``sigma_i``, ``rho_i``, ``R_i`` (zero normal gradient of stress, as Adami's
     extrapolation is for pressure) and mass ``rho_i V_j``; its velocity enters L, so a
-    solid pressed into a wall is compressed and pushed back (a clamp).
+    solid pressed into a wall is compressed and pushed back, and a solid on a wall is
+    bonded to it (its face cannot slide);
+    ``"contact"``: the wall takes no part in L or the stress sum (the solid's face on it is
+    a free surface for the corrected gradient) and pushes back only where a solid particle
+    comes closer than dx to it, by the frictionless penalty contact of SPHinXsys
+    (:func:`contact_acceleration`): a plate on a table that may slide along it and lift off.
 
   A liquid ``j`` takes no part in L (the solid deforms with its own particles; the
   correction M^-1 accounts for the missing ones).  A particle that melts leaves the solid
   with S = 0 and continues as fluid (Tait pressure, ``sph_server.fluid.wcsph``); one that
   solidifies starts stress free at its current density and temperature
-  (:func:`update_solid_state`).
+  (:func:`update_solid_state`), moving with the solid it joins (:func:`join_solid_velocity`).
   With ``[solver] solid_substeps`` > 1 the simulation splits these rates (argument
   ``pairs`` of :func:`solid_rates`): the melt's reaction and gravity (slow, once per melt
   step) and the solid and clamp pairs (fast, every substep of its own stable step:
@@ -101,6 +107,13 @@ References
 [Zhang21] C. Zhang, M. Rezavand, X. Hu, J. Comput. Phys. 429 (2021) 110028 (SPHinXsys
     fluid-structure interaction: the solid is a moving wall for the fluid and takes the
     reaction of the fluid's pressure and viscous forces).
+[SPHinXsys21] C. Zhang, M. Rezavand, Y. Zhu, Y. Yu, D. Wu, W. Zhang, J. Wang, X. Hu,
+    SPHinXsys: an open-source multi-physics and multi-resolution library based on smoothed
+    particle hydrodynamics, Comput. Phys. Commun. 267 (2021) 108066 (the library whose
+    solid-wall contact :func:`contact_acceleration` follows).
+[VollerPrakash87] V.R. Voller, C. Prakash, A fixed grid numerical modelling methodology for
+    convection-diffusion mushy region phase-change problems, Int. J. Heat Mass Transfer 30
+    (1987) 1709.
 [Prior94] A.M. Prior, Applications of implicit and explicit finite element techniques to
     metal forming, J. Mater. Process. Technol. 45 (1994) 649 (mass scaling of quasi-static
     forming in explicit dynamics, checked by the kinetic/internal energy ratio).
@@ -123,6 +136,12 @@ from sph_server.solid.closed_form_3x3 import invert, tensile_part
 PAIRS_ALL = 0
 PAIRS_COUPLING = 1
 PAIRS_INTERNAL = 2
+
+#: ``support`` of :func:`solid_rates` (``[physics] solid_support``): the wall clamps the solid /
+#: the wall is a frictionless contact
+SUPPORT_CLAMP = 0
+SUPPORT_CONTACT = 1
+SUPPORT_CODES = {"clamp": SUPPORT_CLAMP, "contact": SUPPORT_CONTACT}
 
 
 def elastic_moduli(E, nu, dim):
@@ -210,6 +229,58 @@ def update_solid_state(kind, phase, rho, T, out_solid, rho_free, T_free, S):
 
 
 @njit(cache=True)
+def join_solid_velocity(joined, solid, v, x, nbr_start, nbr_idx, h, w_norm, kernel):
+    """Give every particle that has just solidified the velocity of the solid it joins.
+
+    ``v_i = sum_j W_ij v_j / sum_j W_ij`` over its solid neighbours j that were solid before
+    (``solid[j] == 1`` and ``joined[j] == 0``); a particle without such neighbours (a drop
+    that froze on its own) keeps its velocity.  At the solidification front the melt moves
+    with the solid (no slip), as the enthalpy-porosity method enforces by damping the melt's
+    velocity to the solid's as its liquid fraction goes to 0 [VollerPrakash87]; a rigid solid
+    holds its solidified particles at rest in the same way.  Without it a melt particle that
+    freezes while sliding along the solid (the melt's walls are free-slip) enters the elastic
+    solid with a velocity jump of m/s against its neighbours, and its strain rate builds tens
+    of GPa of stress within a microsecond (the tiny weld, ``docs/results.md``).  The momentum
+    ``m (v_before - v_after)`` of the joined particle leaves the books, as it does when a
+    rigid solid freezes melt.
+
+    joined : (n,) int8 — rows that just became solid;  solid : (n,) int8;
+    v : (n, dim) float64 m/s (joined rows written);  x : (n, dim) m;
+    nbr_start (n+1,) int64, nbr_idx (nnz,) int32;  h m;  w_norm;  kernel int.
+    Returns the number of joined rows whose velocity was set.
+    """
+    n, dim = v.shape
+    r2max = support_radius2(h)
+    count = 0
+    vj_sum = np.empty(dim)
+    for i in range(n):
+        if not joined[i]:
+            continue
+        wsum = 0.0
+        for d in range(dim):
+            vj_sum[d] = 0.0
+        for kk in range(nbr_start[i], nbr_start[i + 1]):
+            j = nbr_idx[kk]
+            if j == i or not solid[j] or joined[j]:
+                continue
+            r2 = 0.0
+            for d in range(dim):
+                dd = x[i, d] - x[j, d]
+                r2 += dd * dd
+            if r2 >= r2max:
+                continue
+            w = kernel_w(math.sqrt(r2), h, w_norm, kernel)
+            wsum += w
+            for d in range(dim):
+                vj_sum[d] += w * v[j, d]
+        if wsum > 0.0:
+            for d in range(dim):
+                v[i, d] = vj_sum[d] / wsum
+            count += 1
+    return count
+
+
+@njit(cache=True)
 def jaumann_rate(i, Lg, Mc, S, shear_mod, out_dS):
     """Corrected velocity gradient → Hooke/Jaumann stress rate of particle i; returns tr L.
 
@@ -248,6 +319,27 @@ def jaumann_rate(i, Lg, Mc, S, shear_mod, out_dS):
 
 
 @njit(cache=True)
+def contact_acceleration(contact_density, contact_grad, c2_contact, rho_i, acc):
+    """Add the wall's contact force on solid particle i to ``acc`` (m/s^2, (dim,)).
+
+    The solid–wall contact of SPHinXsys [SPHinXsys21] as its source writes it
+    (``ContactDensitySummation`` and ``ContactForceFromWall`` in
+    ``src/shared/particle_dynamics/solid_dynamics/contact_dynamics.cpp``): the contact density
+    ``sigma_i = sum_w m_w max(W_iw - W(dx), 0)`` counts only walls closer than one spacing dx
+    (so a solid that rests exactly one spacing above its wall feels nothing), the contact
+    pressure is ``p_i = sigma_i K/rho_s`` and the acceleration
+    ``a_i = -2 (p_i / rho_i) sum_w V_w grad_i W_iw`` — normal to a flat wall, frictionless,
+    repulsive only (a solid may slide along its support and lift off it).
+
+    contact_density : kg/m^3;  contact_grad : (dim,) 1/m, ``sum_w V_w grad_i W_iw``;
+    c2_contact : m^2/s^2 (K/rho_s);  rho_i : kg/m^3.
+    """
+    coef = -2.0 * contact_density * c2_contact / rho_i
+    for d in range(acc.shape[0]):
+        acc[d] += coef * contact_grad[d]
+
+
+@njit(cache=True)
 def fn_power(q, n_as):
     """``q ** n_as`` of the artificial stress's ``f_ij^n``, by two squarings for the usual
     n = 4 [GMS01, sect. 4] (pow() costs more than the rest of a pair)."""
@@ -260,8 +352,8 @@ def fn_power(q, n_as):
 @njit(cache=True, parallel=True)
 def solid_rates(x, v, m, rho, S, sig, R, solid, mobile, rho_eff, p_wall, v_visc,
                 nbr_start, nbr_idx, h, kernel, w_norm, shear_mod, c_solid, alpha_solid,
-                n_as, w_dp, c0, alpha_fluid, nu, gravity, inv_inertia, pairs, out_a, out_drho,
-                out_dS):
+                n_as, w_dp, c0, alpha_fluid, nu, gravity, inv_inertia, pairs, support, c2_contact,
+                out_a, out_drho, out_dS):
     """Rates of the elastic solid particles inside the melt run (module docstring).
 
     ``pairs`` picks the neighbours that contribute (the split of multiple time stepping,
@@ -294,6 +386,10 @@ def solid_rates(x, v, m, rho, S, sig, R, solid, mobile, rho_eff, p_wall, v_visc,
     gravity : (dim,) float64 m/s^2;  inv_inertia : 1/s of the mass scaling (module docstring;
     every solid acceleration is multiplied by it, 1.0 exactly without scaling);
     pairs : int (above).
+    support : int — what a fixed particle is to the solid: ``SUPPORT_CLAMP`` (0, a mirror of
+        i held at the wall's velocity) or ``SUPPORT_CONTACT`` (1, frictionless penalty contact,
+        :func:`contact_acceleration`);  c2_contact : m^2/s^2, the contact stiffness K/rho_s
+        (read with ``SUPPORT_CONTACT`` only).
     out_a : (n, dim) m/s^2;  out_drho : (n,) kg/(m^3 s);  out_dS : (n, dim, dim) Pa/s.
     """
     n, dim = x.shape
@@ -311,6 +407,8 @@ def solid_rates(x, v, m, rho, S, sig, R, solid, mobile, rho_eff, p_wall, v_visc,
         Lg = np.zeros((dim, dim))
         Mc = np.zeros((dim, dim))
         acc = np.zeros(dim)
+        contact_density = 0.0  # sum_wall m_j max(W_ij - W(dx), 0), kg/m^3
+        contact_grad = np.zeros(dim)  # sum_wall V_j grad_i W_ij, 1/m
         rho_i = rho[i]
         ri2 = 1.0 / (rho_i * rho_i)
         xij = np.empty(dim)
@@ -346,6 +444,15 @@ def solid_rates(x, v, m, rho, S, sig, R, solid, mobile, rho_eff, p_wall, v_visc,
                 mj = m[j]
                 rho_j = rho[j]
                 jj = np.int64(j)
+            elif support == SUPPORT_CONTACT:
+                # frictionless contact with the fixed particle: no part in L or the stress sum
+                w_over = kernel_w(r, h, w_norm, kernel) - w_dp
+                if w_over > 0.0:
+                    contact_density += m[j] * w_over
+                Vj = m[j] / rho[j]
+                for d in range(dim):
+                    contact_grad[d] += Vj * F * xij[d]
+                continue
             else:
                 # fixed particle: a mirror of i at the wall's velocity
                 Vj = m[j] / rho[j]
@@ -375,6 +482,8 @@ def solid_rates(x, v, m, rho, S, sig, R, solid, mobile, rho_eff, p_wall, v_visc,
                         tab -= pi_ij
                     s += tab * F * xij[b]
                 acc[a] += mj * s
+        if contact_density > 0.0:
+            contact_acceleration(contact_density, contact_grad, c2_contact, rho_i, acc)
         if not internal:
             for a in range(dim):
                 out_a[i, a] = (acc[a] + gravity[a]) * inv_inertia

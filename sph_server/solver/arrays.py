@@ -9,7 +9,7 @@ import functools
 import numpy as np
 
 from sph_server.base import particles as P
-from sph_server.solid.elastic_solid import update_solid_state
+from sph_server.solid.elastic_solid import join_solid_velocity, update_solid_state
 
 _EMPTY1 = np.empty(0, dtype=np.float64)
 _EMPTY2 = np.empty((0, 0), dtype=np.float64)
@@ -96,6 +96,7 @@ class ArraysMixin:
             grow("dS_new", (n, dim, dim))
             grow("rho_free", (n,))
             grow("T_free", (n,))
+            grow("join_pending", (n,), np.int8)
             self.S0 = np.empty((n, dim, dim))
             self.sig = np.zeros((n, dim, dim))
             self.R_as = np.zeros((n, dim, dim))
@@ -131,8 +132,17 @@ class ArraysMixin:
         else:
             self.heat_free[:] = 0
         if self.elastic:
+            # rows that become solid now (solidification; every row at the start): they take
+            # the velocity of the solid they join once the neighbour list covers them
+            fresh = (p.kind == P.KIND_MATTER) & (p.phase == P.PHASE_SOLID) & (self.rho_free == 0.0)
+            self.join_pending[fresh] = 1
             self.n_solid = update_solid_state(p.kind, p.phase, p.rho, p.T, self.solid,
                                               self.rho_free, self.T_free, self.S)
+            if (self.nbr_start is not None and self.nbr_start.shape[0] == p.n + 1
+                    and np.isfinite(self._disp_bound) and self.join_pending.any()):
+                join_solid_velocity(self.join_pending, self.solid, p.v, p.x, self.nbr_start,
+                                    self.nbr_idx, self.h, self.w_norm, self.kernel)
+                self.join_pending[:] = 0
             np.logical_or(self.mobile.view(bool), self.solid.view(bool),
                           out=self.moving.view(bool))
             np.logical_not(self.moving.view(bool), out=self.fixed)

@@ -58,7 +58,8 @@ import math
 
 import numpy as np
 
-from sph_server.solid.elastic_solid import PAIRS_INTERNAL, elastic_moduli, elastic_stress, solid_rates
+from sph_server.solid.elastic_solid import (PAIRS_INTERNAL, SUPPORT_CODES, elastic_moduli, elastic_stress,
+                                         solid_rates)
 from sph_server.solver.arrays import _EMPTY1, _EMPTY2, _EMPTY3, ArraysMixin, _with_ghost_rows
 from sph_server.solver.integrator import SERIAL_BELOW_ROWS, SolverError, serial_below
 from sph_server.solver.step import StepMixin
@@ -187,6 +188,7 @@ class Simulation(ArraysMixin, StepMixin):
             self.eps_as = ph.solid_artificial_stress
             self.n_as = 4.0  # [GMS01, sect. 4]
             self.alpha_solid = ph.solid_viscosity
+            self.solid_support = SUPPORT_CODES[ph.solid_support]
             # mass scaling: inertial density s rho_s, and Pi_ij of the scaled material's rho c
             self.solid_inertia = sc.solver.solid_mass_scaling
             self.c_solid_av = self.c_solid * math.sqrt(self.solid_inertia)
@@ -320,7 +322,7 @@ class Simulation(ArraysMixin, StepMixin):
         self._wall_rows = None
         n_old = self._n_alloc
         for name in ("a", "drho", "dh", "k", "c", "S", "dS", "rho_free", "T_free",
-                     "a_fast", "drho_fast"):
+                     "join_pending", "a_fast", "drho_fast"):
             arr = getattr(self, name, None)
             if arr is not None and arr.shape[0] == n_old and n_old > 0:
                 setattr(self, name, arr[order])
@@ -388,7 +390,8 @@ class Simulation(ArraysMixin, StepMixin):
                         self.mobile, _EMPTY1, _EMPTY1, _EMPTY2, self.nbr_start, self.nbr_idx,
                         self.h, self.kernel, self.w_norm, self.mu, self.c_solid_av,
                         self.alpha_solid, self.n_as, self.w_dp, self.c0, self.alpha, self.nu,
-                        self.gravity, 1.0 / self.solid_inertia, PAIRS_INTERNAL, a, drho, dS)
+                        self.gravity, 1.0 / self.solid_inertia, PAIRS_INTERNAL,
+                        self.solid_support, self.c2_solid, a, drho, dS)
 
     def _evaluate(self, a, drho, dh, dS=_EMPTY3, fast=True):
         """Rates at the particles' current state into a (n,dim), drho (n,), dh (n,) and,

@@ -63,7 +63,7 @@ class ElasticSolid(TermBase):
                     sim.nbr_start, sim.nbr_idx, sim.h, sim.kernel, sim.w_norm,
                     sim.mu, sim.c_solid_av, sim.alpha_solid, sim.n_as, sim.w_dp,
                     sim.c0, sim.alpha, sim.nu, sim.gravity, 1.0 / sim.solid_inertia,
-                    PAIRS_COUPLING if mr else PAIRS_ALL, r.a,
+                    PAIRS_COUPLING if mr else PAIRS_ALL, sim.solid_support, sim.c2_solid, r.a,
                     _EMPTY1 if mr else r.drho, _EMPTY3 if mr else r.dS)
         if mr and r.fast:
             sim._solid_fast_rates(sim.a_fast, sim.drho_fast, sim.dS, p.T)

@@ -365,15 +365,20 @@ def test_free_expansion_3d():
     assert np.max(np.abs(p.p)) < 0.01 * 3 * K * IRON.alpha_lin * dT
 
 
-def column_under_gravity(solver=None, mass_scaling=1.0):
-    """The 6 x 16 iron column on wall particles (the clamp) under g = 2e6 m/s^2, run for 8
+def column_under_gravity(solver=None, mass_scaling=1.0, support="clamp", record=None, periods=8):
+    """The 6 x 16 iron column on wall particles (``[physics] solid_support``: the clamp by
+    default) under g = 2e6 m/s^2, run for 8
     quarter-wave periods 4 H sqrt(s) / c_bar; returns ``(sim, ratio_p, ratio_d)``: the
     time-averaged mid-column pressure over ``rho g (H - z)/2`` and the top shortening over
-    ``rho g H^2 / (2 E)`` (plane stress, free sides). ``solver``: extra ``[solver]`` keys."""
+    ``rho g H^2 / (2 E)`` (plane stress, free sides). ``solver``: extra ``[solver]`` keys.
+    ``periods``: the run's length in those periods. ``record``: a dict that gets
+    ``bottom_z`` (m), the time-averaged height of the bottom row (initially at DX/2), and
+    ``g`` (m/s^2)."""
     nx, nz, g = 6, 16, 2e6
     boxes = [solid_box(nx, nz),
              {"kind": "wall", "lower": [-3 * DX, -3 * DX], "upper": [(nx + 3) * DX, 0.0]}]
-    sim = Simulation.from_scene(scene(boxes, {"gravity": True, "solid_viscosity": 1.0},
+    sim = Simulation.from_scene(scene(boxes, {"gravity": True, "solid_viscosity": 1.0,
+                                              "solid_support": support},
                                       fluid={"g": g}, solver=solver))
     p = sim.particles
     H = nz * DX
@@ -384,10 +389,19 @@ def column_under_gravity(solver=None, mass_scaling=1.0):
     solid_init = sim.solid.view(bool).copy()
     p_sum = np.zeros(p.n)
     top_sum = 0.0
-    while sim.t < 8 * period:
+    bottom_sum = 0.0
+    bottom_row = solid_init & (z_init > 0.0) & (z_init < DX)
+    while sim.t < periods * period:
         dt = sim.step()
         p_sum[ids] += p.p * dt
         top_sum += p.x[sim.solid.view(bool), 1].max() * dt
+        if record is not None:
+            rows = np.empty(p.n, dtype=bool)
+            rows[:] = bottom_row[ids]
+            bottom_sum += p.x[rows, 1].mean() * dt
+    if record is not None:
+        record["bottom_z"] = bottom_sum / sim.t
+        record["g"] = g
     p_mean = p_sum / sim.t
     mid = solid_init & (z_init > 4 * DX) & (z_init < 12 * DX)
     ratio_p = np.mean(p_mean[mid] / (IRON.rho_s * g * (H - z_init[mid]) / 2))
