@@ -112,7 +112,8 @@ def convergence(summaries) -> str:
                 corr = d2 / (r ** p - 1)
                 tail = f"p = {p:.2f}, {v[2] + corr:{fmt}} ± {abs(corr):{fmt}}"
             else:
-                tail = f"not monotone: band {min(v):{fmt}}–{max(v):{fmt}}"
+                why = "grow" if d1 != 0 and d2 / d1 >= 1 else "change sign"
+                tail = f"differences {why}: band {min(v):{fmt}}–{max(v):{fmt}}"
         out.append(f"| {key} | " + " | ".join(_f(x, fmt) for x in v) + " | " + " | ".join(rel)
                    + f" | {tail} |")
     return "\n".join(out)
