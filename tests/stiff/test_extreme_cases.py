@@ -37,13 +37,17 @@ from tests.direct_exchange import run_direct
 # helpers
 
 def plate_doc(*, power, spot, dx, end, interval, material="iron", nx=5, nz=3, rays=2000,
-              fluid=True, recoil=True):
-    """A square plate [−nx dx, nx dx]² × [−nz dx, 0] of solid on 3 layers of wall."""
+              fluid=True, recoil=True, density_limits=None):
+    """A square plate [−nx dx, nx dx]² × [−nz dx, 0] of solid on 3 layers of wall.
+    ``density_limits``: ``[fluid] density_limits`` (None: the scene default)."""
     L = nx * dx
+    fl = {"c0": 150.0}
+    if density_limits is not None:
+        fl["density_limits"] = list(density_limits)
     return {"version": 1, "name": "stiff", "dim": 3, "end_time": end, "material": material,
             "physics": {"fluid": fluid, "heat_conduction": True, "gravity": True,
                         "phase_change": True, "recoil": recoil},
-            "fluid": {"c0": 150.0}, "solver": {"dx": dx, "skin_factor": 0.25},
+            "fluid": fl, "solver": {"dx": dx, "skin_factor": 0.25},
             "output": {"interval": 0.0, "vtk": False},
             "laser": {"power_W": power, "spot_diameter_m": spot, "n_rays": rays, "seed": 3},
             "coupling": {"exchange_interval_s": interval},
@@ -227,6 +231,7 @@ def test_deep_narrow_keyhole_traps_rays_and_books_them(reflection):
 # (5) all particles near the beam evaporating: very high power on a thin plate
 
 DX_EVAP = 20e-6
+WIDE = (0.0, 1e9)  # density limits that take out only particles with rho < 0
 
 
 @pytest.fixture(scope="module")
@@ -235,8 +240,11 @@ def evaporating_run(tmp_path_factory):
     the centre are thrown out by the recoil and evaporate, the sources follow the beam to the
     matter below (default ``coupling.source_follow = "beam"``; with the paper's fixed
     per-particle sources the first particle evaporates already after 2 µs)."""
+    # these runs follow particles to the end of evaporation: with the default density limits
+    # (0.7-1.3 rho0) the hottest ones of this 3-layer plate are taken out for their density
+    # first (booked as ejected); the limits here keep every particle with rho >= 0
     return coupled(tmp_path_factory.mktemp("evap"), power=20000.0, spot=1e-4, dx=DX_EVAP,
-                   end=4e-6, interval=1e-6)
+                   end=4e-6, interval=1e-6, density_limits=WIDE)
 
 
 def _check_evaporating(s):
@@ -260,7 +268,8 @@ def test_paper_fixed_sources_evaporate_the_centre_in_two_exchanges(tmp_path):
     """``coupling.source_follow = "none"`` (the paper's per-particle sources): the heated
     centre particles keep their source wherever the recoil throws them and evaporate within
     2 µs; the book closes as with following sources."""
-    doc = plate_doc(power=20000.0, spot=1e-4, dx=DX_EVAP, end=2e-6, interval=1e-6)
+    doc = plate_doc(power=20000.0, spot=1e-4, dx=DX_EVAP, end=2e-6, interval=1e-6,
+                    density_limits=WIDE)
     doc["coupling"]["source_follow"] = "none"
     scene = scene_from_dict(doc, str(tmp_path / "stiff.toml"))
     s, run, _ = run_direct(scene, tmp_path)
@@ -280,7 +289,8 @@ def test_absorbed_power_is_deposited_or_booked_when_particles_evaporate(evaporat
 
 @pytest.mark.slow
 def test_two_layer_plate_under_20kW_for_6us(tmp_path):
-    s, run, _ = coupled(tmp_path, power=20000.0, spot=1e-4, dx=20e-6, end=6e-6, interval=2e-6, nz=2)
+    s, run, _ = coupled(tmp_path, power=20000.0, spot=1e-4, dx=20e-6, end=6e-6, interval=2e-6, nz=2,
+                        density_limits=WIDE)
     _check_evaporating(s)
     assert s["particles_evaporated"] + s["particles_ejected"] >= 10
     # the top layer on the beam axis is gone (evaporated or thrown out)
