@@ -128,7 +128,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from sph_server.base.kernels import kernel_dw_over_r, kernel_w, support_radius2
+from sph_server.base.kernels import distance2, kernel_dw_over_r, kernel_w, support_radius2
 from sph_server.solid.closed_form_3x3 import invert, tensile_part
 
 
@@ -263,10 +263,7 @@ def join_solid_velocity(joined, solid, v, x, nbr_start, nbr_idx, h, w_norm, kern
             j = nbr_idx[kk]
             if j == i or not solid[j] or joined[j]:
                 continue
-            r2 = 0.0
-            for d in range(dim):
-                dd = x[i, d] - x[j, d]
-                r2 += dd * dd
+            r2 = distance2(x, i, x, j)
             if r2 >= r2max:
                 continue
             w = kernel_w(math.sqrt(r2), h, w_norm, kernel)
