@@ -16,7 +16,8 @@ source — is timed from that same state, same particles, same neighbour list. R
 * both as wall time and as CPU time of the process (``time.process_time``): on a shared machine
   the wall time of one thread varies with the load, its CPU time much less (with several
   threads the CPU time also counts their waiting, so there the wall time is the measure);
-* rate evaluations per step (``Simulation._evaluate`` calls / steps) and neighbour builds;
+* rate evaluations per step (``Simulation._evaluate`` calls / steps), neighbour builds and which
+  dt limit governed the measured steps (``governing_measured``: limit name -> steps);
 * memory per particle: the bytes of every numpy array the simulation and its terms hold
   (state, scratch, neighbour list) / n, and the peak of the temporaries one step allocates
   (``tracemalloc``, which numpy reports to) / n.
@@ -24,7 +25,15 @@ source — is timed from that same state, same particles, same neighbour list. R
 Usage::
 
     python benchmarks/weld_step.py [--scene scenes/quick_spot_weld.toml] [--end 1e-4]
-        [--warm 2.5e-5] [--bare-steps 200] [--threads 1] [--profile]
+        [--warm 2.5e-5] [--bare-steps 200] [--threads 1] [--profile] [--resume RUN_FOLDER]
+        [--norm-pass]
+
+``--resume`` starts from a run folder's checkpoint (copied; the run itself is not touched) and
+measures from there to ``--end``: the late, fast-moving melt of a long run rather than its
+first 25 µs. With a cold numba cache (a fresh tree) the kernels are then compiled inside the
+measured steps (their first call): run it once before, or pass a ``--warm`` past the
+checkpoint's time. ``--norm-pass``: the
+normalisation after a build in a pass of its own (``Conduction.norm_in_pairs = False``).
 """
 
 from __future__ import annotations
@@ -34,6 +43,7 @@ import cProfile
 import json
 import os
 import pstats
+import shutil
 import sys
 import tempfile
 import time
@@ -46,6 +56,20 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+
+
+def count_evaluations(sim) -> dict:
+    """Wrap ``sim._evaluate`` so that every rate evaluation is counted: returns the counter
+    ``{"n": evaluations so far}`` (the evaluations per step of the tables)."""
+    evaluate = sim._evaluate
+    count = {"n": 0}
+
+    def counted(*a, **k):
+        count["n"] += 1
+        return evaluate(*a, **k)
+
+    sim._evaluate = counted
+    return count
 
 def array_bytes(*objs) -> int:
     """Bytes of the distinct numpy arrays held as attributes of ``objs``, in tuples, lists and
@@ -93,26 +117,22 @@ def step_temporaries(sim, steps: int = 3) -> int:
     return peak
 
 
-def run_weld(scene_path: Path, out: Path, warm: float, profile: bool):
+def run_weld(scene_path: Path, out: Path, warm: float, profile: bool, resume: Path | None = None):
     from sph_server.run.runner import CoupledRun
     from sph_server.base.scene import load_scene
 
     scene = load_scene(scene_path)
-    run = CoupledRun(scene, out)
+    if resume is not None:  # a copy of the run's folder, without its surfaces
+        shutil.copytree(resume, out, ignore=shutil.ignore_patterns("surfaces"))
+    run = CoupledRun(scene, out, resume=resume is not None)
+    warm = max(warm, run.sim.t)
     from tests.direct_exchange import DirectExchange
 
     tracer = DirectExchange(run)
     sim = run.sim
     rec = {"advance_s": 0.0, "advance_cpu_s": 0.0, "particle_steps": 0, "steps": 0, "evaluations": 0, "builds": 0,
-           "state": None, "t_state": None, "n_state": None}
-    evaluate = sim._evaluate
-    count = {"n": 0}
-
-    def counted(*a, **k):
-        count["n"] += 1
-        return evaluate(*a, **k)
-
-    sim._evaluate = counted
+           "state": None, "t_state": None, "n_state": None, "governing": {}}
+    count = count_evaluations(sim)
     advance = run._advance
     # CPU time of the process: on a loaded machine the wall time also counts the waits
     prof = cProfile.Profile(time.process_time) if profile else None
@@ -126,6 +146,7 @@ def run_weld(scene_path: Path, out: Path, warm: float, profile: bool):
             rec["loop_t0"] = time.perf_counter()
             rec["trace_s0"] = tracer.trace_s
         s0, e0, b0, n0 = sim.stats.steps, count["n"], sim.stats.neighbour_builds, sim.particles.n
+        g0 = dict(sim.stats.governing)
         if prof is not None:
             prof.enable()
         t0, c0 = time.perf_counter(), time.process_time()
@@ -139,6 +160,8 @@ def run_weld(scene_path: Path, out: Path, warm: float, profile: bool):
         rec["particle_steps"] += ds * 0.5 * (n0 + sim.particles.n)
         rec["evaluations"] += count["n"] - e0
         rec["builds"] += sim.stats.neighbour_builds - b0
+        for name, count_ in sim.stats.governing.items():
+            rec["governing"][name] = rec["governing"].get(name, 0) + count_ - g0.get(name, 0)
         rec["loop_s"] = time.perf_counter() - rec["loop_t0"]
         rec["loop_trace_s"] = tracer.trace_s - rec["trace_s0"]
 
@@ -188,7 +211,13 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=0,
                     help="numba threads (0: as the runner chooses by particle count)")
     ap.add_argument("--profile", action="store_true", help="cProfile of the measured weld steps")
+    ap.add_argument("--resume", type=Path,
+                    help="start from this run folder's checkpoint (a copy; --end is then the "
+                         "simulated time to stop at, past the checkpoint's; --warm counts from 0)")
     ap.add_argument("--json", help="write the numbers here")
+    ap.add_argument("--norm-pass", action="store_true",
+                    help="after a build, the normalisation in a pass of its own (as before "
+                         "the pairs' pass took it: Conduction.norm_in_pairs = False)")
     args = ap.parse_args(argv)
     import numba
 
@@ -198,11 +227,15 @@ def main(argv=None) -> int:
         import sph_server.run.loop as run_loop
 
         run_loop.choose_threads = lambda n, own=0.0: numba.set_num_threads(args.threads)
+    if args.norm_pass:
+        from sph_server.terms.conduction import Conduction
+
+        Conduction.norm_in_pairs = False
     with tempfile.TemporaryDirectory(prefix="keyhole-weldstep-") as tmp:
         tmp = Path(tmp)
         scene_path = _scene_copy(f"{args.scene}@{args.end}", tmp)
         t0 = time.perf_counter()
-        scene, rec = run_weld(scene_path, tmp / "out", args.warm, args.profile)
+        scene, rec = run_weld(scene_path, tmp / "out", args.warm, args.profile, args.resume)
         weld_wall = time.perf_counter() - t0
         if rec["state"] is None:
             raise SystemExit(f"--warm {args.warm} is not before --end {args.end}")
@@ -215,7 +248,7 @@ def main(argv=None) -> int:
     loop_ps = rec["loop_s"] / rec["particle_steps"]
     n = rec["n_final"]
     res = {
-        "scene": args.scene, "end_s": args.end, "warm_s": args.warm, "threads": threads,
+        "scene": args.scene, "end_s": args.end, "norm_pass": args.norm_pass, "warm_s": args.warm, "threads": threads,
         "particles": rec["n_state"], "weld_steps": rec["steps"],
         "weld_us_per_particle_step": weld_ps * 1e6,
         "loop_us_per_particle_step": loop_ps * 1e6,
@@ -235,6 +268,8 @@ def main(argv=None) -> int:
         "bare_held_B_per_particle": held_bytes(bare) / bare.particles.n,
         "bare_step_temporaries_B_per_particle": temp_bare / bare.particles.n,
         "weld_wall_s": weld_wall,
+        "governing": dict(rec["sim"].stats.governing),
+        "governing_measured": rec["governing"],
         "depth_m": rec["summary"]["keyhole"][-1]["depth_m"],
         "absorbed_J": rec["summary"]["energy"]["absorbed_J"],
     }

@@ -13,7 +13,10 @@ from numba import njit, prange
 
 from sph_server.base.kernels import kernel_dw_over_r, support_radius2
 from sph_server.base.particles import HEAT_ADIABATIC, HEAT_FREE
-from sph_server.heat.heat_conduction import mirror_pair
+from sph_server.heat.heat_conduction import mirror_depths, mirror_pair
+
+#: "every row" for the rows of the normalisation in :func:`rigid_pairs`
+_NO_ROWS = np.zeros(0, dtype=np.int8)
 
 
 @njit(cache=True)
@@ -58,15 +61,33 @@ def plane_changed(plane_n, plane_d, n_ref, d_ref, changed):
 @njit(cache=True, parallel=True)
 def _rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, kernel, w_norm,
                  want, write, pair_start, mirror_start, pair_j, pair_F, pair_r2, pair_m,
-                 mirror_f, mirror_F, mirror_r2):
+                 mirror_f, mirror_F, mirror_r2, norm_rows, out_c):
     """Count (``write`` False: pair_start[i + 1], mirror_start[i + 1] = row i's counts) or
-    write the rigid pairs of the rows in ``want`` (:func:`rigid_pairs`)."""
+    write the rigid pairs of the rows in ``want`` (:func:`rigid_pairs`); with ``write`` and
+    ``out_c`` not empty, also the Laplacian normalisation of the rows in ``norm_rows`` (empty:
+    every row) into ``out_c``, by the arithmetic of
+    :func:`sph_server.heat.heat_conduction._laplacian_normalisation` on the distances and
+    kernel gradients the pairs take (one pass over each row's list for both)."""
     n, dim = x.shape
     r2max = support_radius2(h)
     mirror = plane_d.shape[0] > 0
+    do_norm = write and out_c.shape[0] > 0
+    every = norm_rows.shape[0] == 0
     for i in prange(n):
-        if want[i] == 0 or heat_bc[i] != HEAT_FREE:
+        norm_i = do_norm and (every or norm_rows[i] != 0)
+        pairs_i = want[i] != 0
+        if norm_i:
+            out_c[i] = 1.0
+        if heat_bc[i] != HEAT_FREE or not (norm_i or pairs_i):
             continue
+        tr = 0.0
+        if norm_i:
+            di = plane_d[i] if mirror else 0.0
+            if di > 0.0:
+                # i's own image (as _laplacian_normalisation)
+                rm2 = 4.0 * di * di
+                if rm2 < r2max:
+                    tr -= m[i] / rho[i] * kernel_dw_over_r(rm2 ** 0.5, h, w_norm, kernel) * rm2
         surf_i = mirror and plane_d[i] > 0.0
         p = pair_start[i] if write else 0
         q = mirror_start[i] if write else 0
@@ -80,6 +101,17 @@ def _rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, ke
             r2 = xij0 * xij0 + xij1 * xij1 + xij2 * xij2
             if r2 >= r2max:
                 continue
+            F = kernel_dw_over_r(r2 ** 0.5, h, w_norm, kernel) if write else 0.0
+            if norm_i and j != i:
+                Vj = m[j] / rho[j]
+                tr -= Vj * F * r2
+                if heat_bc[j] == HEAT_FREE:
+                    ai, aj = mirror_depths(x, i, j, plane_n, plane_d, dim)
+                    rm2n = r2 + 4.0 * ai * aj
+                    if ai > 0.0 and rm2n < r2max:
+                        tr -= Vj * kernel_dw_over_r(rm2n ** 0.5, h, w_norm, kernel) * rm2n
+            if not pairs_i:
+                continue
             has_mirror = False
             rm2 = -1.0
             f = 0.0
@@ -89,7 +121,7 @@ def _rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, ke
             if write:
                 pair_j[p] = j
                 pair_r2[p] = r2
-                pair_F[p] = kernel_dw_over_r(r2 ** 0.5, h, w_norm, kernel)
+                pair_F[p] = F
                 pair_m[p] = -1
                 if has_mirror:
                     pair_m[p] = q
@@ -99,13 +131,15 @@ def _rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, ke
             p += 1
             if has_mirror:
                 q += 1
-        if not write:
+        if norm_i and tr > 0.0:
+            out_c[i] = dim / tr
+        if pairs_i and not write:
             pair_start[i + 1] = p
             mirror_start[i + 1] = q
 
 
 def rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, kernel, w_norm,
-                want, carry=None):
+                want, carry=None, norm=None):
     """The conduction pairs of the free rows in ``want``, listed for a loop that keeps them
     while nothing near those rows moves: every j of row i's neighbour list that conducts
     and lies within 2h, in list order, with ``r2 = |x_ij|^2`` and ``F = (1/r) dW/dr``, and,
@@ -126,7 +160,12 @@ def rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, ker
     marked in ``rows`` take their pairs from ``old``, the tuple this function returned for
     the reference of :func:`same_support` (row i from row ``origin[i]`` of it, j from row i's
     list): the same numbers as computing them, for rows that :func:`same_support` marked
-    with the planes and whose origin rows were listed and still in use."""
+    with the planes and whose origin rows were listed and still in use.
+
+    norm : None or ``(rows (n,) int8 or None, out_c (n,) float64)`` — also write the Laplacian
+    normalisation of ``rows`` (None: every row) into ``out_c``, as
+    :func:`sph_server.heat.heat_conduction.laplacian_normalisation` does (the same arithmetic,
+    in the pass that lists the pairs: the distances and kernel gradients once)."""
     n = x.shape[0]
     want = np.logical_and(want != 0, heat_bc == HEAT_FREE).astype(np.int8)
     pair_start = np.zeros(n + 1, dtype=np.int64)
@@ -143,16 +182,20 @@ def rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, ker
                      mirror_start, ei, e1, e1, ei, e1, e1, e1, start0, F0, r20, m0, mf0, mF0,
                      mr20)
     _rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, kernel, w_norm,
-                 compute, False, pair_start, mirror_start, ei, e1, e1, ei, e1, e1, e1)
+                 compute, False, pair_start, mirror_start, ei, e1, e1, ei, e1, e1, e1,
+                 _NO_ROWS, e1)
     np.cumsum(pair_start, out=pair_start)
     np.cumsum(mirror_start, out=mirror_start)
     P, M = int(pair_start[-1]), int(mirror_start[-1])
     pair_j, pair_m = np.empty(P, dtype=np.int32), np.empty(P, dtype=np.int32)
     pair_F, pair_r2 = np.empty(P), np.empty(P)
     mirror_f, mirror_F, mirror_r2 = np.empty(M), np.empty(M), np.empty(M)
+    norm_rows, out_c = (_NO_ROWS, e1) if norm is None else norm
+    if norm_rows is None:
+        norm_rows = _NO_ROWS
     _rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, kernel, w_norm,
                  compute, True, pair_start, mirror_start, pair_j, pair_F, pair_r2, pair_m,
-                 mirror_f, mirror_F, mirror_r2)
+                 mirror_f, mirror_F, mirror_r2, norm_rows, out_c)
     if carry is not None:
         _carry_pairs(x, heat_bc, nbr_start, nbr_idx, rows, origin, r2max, True, pair_start,
                      mirror_start, pair_j, pair_F, pair_r2, pair_m, mirror_f, mirror_F,
@@ -197,12 +240,14 @@ def _same_bits(xb, mb, rhob, bc, pnb, pdb, j, xb0, mb0, rhob0, bc0, pnb0, pdb0, 
 
 @njit(cache=True, parallel=True)
 def _same_support(x, xb, mb, rhob, bc, pnb, pdb, nbr_start, nbr_idx, x0, xb0, mb0, rhob0, bc0,
-                  pnb0, pdb0, start0, idx0, origin, ok, r2max, planes, out):
+                  pnb0, pdb0, start0, idx0, origin, ok, r2max, planes, out, unchanged):
     n = out.shape[0]
     count = 0
+    n_map = origin.shape[0]
+    fast = unchanged.shape[0] > 0
     for i in prange(n):
         out[i] = 0
-        o = origin[i] if i < origin.shape[0] else -1
+        o = origin[i] if i < n_map else -1
         if o < 0 or ok[o] == 0 or i + 1 >= nbr_start.shape[0]:
             continue
         if not _same_bits(xb, mb, rhob, bc, pnb, pdb, i, xb0, mb0, rhob0, bc0, pnb0, pdb0, o,
@@ -210,6 +255,19 @@ def _same_support(x, xb, mb, rhob, bc, pnb, pdb, nbr_start, nbr_idx, x0, xb0, mb
             continue
         k, end = nbr_start[i], nbr_start[i + 1]
         k0, end0 = start0[o], start0[o + 1]
+        if fast and end - k == end0 - k0:
+            # the whole list now is the old one, particle for particle (origin), and none of
+            # them changed: its entries within 2h are the old ones, in order, bit for bit
+            whole = True
+            for t in range(end - k):
+                j = nbr_idx[k + t]
+                if j >= n_map or unchanged[j] == 0 or origin[j] != idx0[k0 + t]:
+                    whole = False
+                    break
+            if whole:
+                out[i] = 1
+                count += 1
+                continue
         same = True
         while True:
             j, k = _next_in_support(x, i, nbr_idx, k, end, r2max)
@@ -227,7 +285,17 @@ def _same_support(x, xb, mb, rhob, bc, pnb, pdb, nbr_start, nbr_idx, x0, xb0, mb
     return count
 
 
-def same_support(now, ref, origin, ok, r2max, planes, out):
+@njit(cache=True, parallel=True)
+def _unchanged(xb, mb, rhob, bc, pnb, pdb, xb0, mb0, rhob0, bc0, pnb0, pdb0, origin, planes,
+               out):
+    """out[j] = 1 where particle j holds the bits of its origin row in the reference."""
+    for j in prange(origin.shape[0]):
+        o = origin[j]
+        out[j] = 1 if o >= 0 and _same_bits(xb, mb, rhob, bc, pnb, pdb, j, xb0, mb0, rhob0,
+                                           bc0, pnb0, pdb0, o, planes) else 0
+
+
+def same_support(now, ref, origin, ok, r2max, planes, out, whole_lists=True):
     """Rows whose conduction support is, bit for bit, the one a reference row had: out[i] = 1
     where ``o = origin[i] >= 0``, ``ok[o] != 0``, row i now and row o of the reference hold
     the same x, m, rho and heat_bc (and plane, where ``planes``), and so does every k-th
@@ -235,6 +303,10 @@ def same_support(now, ref, origin, ok, r2max, planes, out):
     with as many entries.  Every quantity of the geometry (surface plane, Laplacian
     normalisation, the rigid pairs) is a function of exactly these numbers in this order,
     so a row marked here would compute what row o holds (if row o held it for the reference).
+    With ``whole_lists`` a row whose whole list (skin included) is its origin row's, entry
+    for entry through ``origin``, and whose every entry holds its origin's bits
+    (``_unchanged``) is marked without the walk: its entries within 2h are then the old ones
+    in the old order (the same distances from the same bits), so the marks are the walk's.
 
     now, ref : (x (n, dim), m (n,), rho (n,), heat_bc (n,) int8, plane_n (n, dim),
     plane_d (n,), nbr_start, nbr_idx) of the current particles and of the reference (plane
@@ -249,9 +321,14 @@ def same_support(now, ref, origin, ok, r2max, planes, out):
     else:
         e2, e1 = np.zeros((0, x.shape[1]), dtype=np.int64), np.zeros(0, dtype=np.int64)
         pbits = [e2, e1, e2, e1]
+    unchanged = np.zeros(0, dtype=np.int8)
+    if whole_lists:
+        unchanged = np.empty(origin.shape[0], dtype=np.int8)
+        _unchanged(bits[0], bits[1], bits[2], bc, pbits[0], pbits[1], bits[3], bits[4],
+                   bits[5], bc0, pbits[2], pbits[3], origin, planes, unchanged)
     return _same_support(x, bits[0], bits[1], bits[2], bc, pbits[0], pbits[1], start, idx,
                          x0, bits[3], bits[4], bits[5], bc0, pbits[2], pbits[3], start0, idx0,
-                         origin, ok, r2max, planes, out)
+                         origin, ok, r2max, planes, out, unchanged)
 
 
 @njit(cache=True, parallel=True)

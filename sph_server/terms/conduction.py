@@ -142,6 +142,13 @@ class Conduction(TermBase):
     #: carry the geometry of the rows whose support a neighbour build left as it was
     #: (:meth:`before_rebuild`); False: every row is computed after every build
     carry = True
+    #: after a build, compute the normalisation in the pass that lists the rigid pairs
+    #: (same numbers; False: a pass of its own, as before, for benchmarks/weld_step.py)
+    norm_in_pairs = True
+    #: after a build, a row whose whole list is its old row's (renumbered) and none of whose
+    #: particles changed is found carried without walking its entries (same marks; False:
+    #: every row walked, as before: ``conduction_cache.same_support(whole_lists=...)``)
+    whole_lists = True
 
     def before_rebuild(self, sim):
         """Keep what the next evaluation needs to carry rows across the build: the list, the
@@ -187,7 +194,7 @@ class Conduction(TermBase):
         plane_rows = np.empty(p.n, dtype=np.int8)
         with serial_below(p.n, SERIAL_BELOW_PAIR_ROWS):
             same_support(now, ref, origin, (c["near1"] == 0).view(np.int8), r2max, False,
-                         plane_rows)
+                         plane_rows, self.whole_lists)
         return dict(c, origin=origin, now=now, ref_lists=ref, r2max=r2max, plane_rows=plane_rows)
 
     def _carry_planes(self, sim, carry):
@@ -206,7 +213,8 @@ class Conduction(TermBase):
         rows = np.empty(p.n, dtype=np.int8)
         with serial_below(p.n, SERIAL_BELOW_PAIR_ROWS):
             same_support(carry["now"], carry["ref_lists"], carry["origin"],
-                         (carry["near2"] == 0).view(np.int8), carry["r2max"], True, rows)
+                         (carry["near2"] == 0).view(np.int8), carry["r2max"], True, rows,
+                         self.whole_lists)
         carry["norm_rows"] = rows
         idx = np.flatnonzero(rows)
         sim.norm_c[idx] = carry["norm_c"][carry["origin"][idx]]
@@ -256,15 +264,20 @@ class Conduction(TermBase):
             if gh is not None:
                 gh.copy_scalar(sim.T_cond)
             T_cond = sim.T_cond
+        # after a build the normalisation is computed in the pass that lists the rigid
+        # pairs (rigid_pairs' norm: one pass over each row's list for both)
+        norm_with_pairs = (full and self.fused and geometry and sim.heat_normalised
+                           and self.norm_in_pairs)
         if geometry and sim.heat_normalised:
             if carry is not None:
                 rows2 = self._carry_norm(sim, carry)
-            with serial_below(st.n2, SERIAL_BELOW_PAIR_ROWS):
-                laplacian_normalisation(p.x, p.m, p.rho, p.heat_bc, sim.plane_n, sim.plane_d,
-                                        sim.nbr_start, sim.nbr_idx, sim.h, sim.kernel,
-                                        sim.w_norm, sim.norm_c, rows2)
-            if gh is not None:
-                gh.copy_scalar(sim.norm_c)
+            if not norm_with_pairs:
+                with serial_below(st.n2, SERIAL_BELOW_PAIR_ROWS):
+                    laplacian_normalisation(p.x, p.m, p.rho, p.heat_bc, sim.plane_n,
+                                            sim.plane_d, sim.nbr_start, sim.nbr_idx, sim.h,
+                                            sim.kernel, sim.w_norm, sim.norm_c, rows2)
+                if gh is not None:
+                    gh.copy_scalar(sim.norm_c)
         if full:
             if self.fused:
                 # the rows two neighbours away from anything that moves keep their pairs
@@ -283,7 +296,9 @@ class Conduction(TermBase):
                     self.carried = (int(np.count_nonzero(carry["plane_rows"])),
                                     int(np.count_nonzero(carry["norm_rows"])),
                                     int(np.count_nonzero(keep)), p.n)
-                self._list_pairs(sim)
+                self._list_pairs(sim, (rows2, sim.norm_c) if norm_with_pairs else None)
+                if norm_with_pairs and gh is not None:
+                    gh.copy_scalar(sim.norm_c)
             sim._geometry_valid = True
         self.T = T_cond  # the temperatures the pair sum uses (the melt's loop reads them)
         if not self.fused:
@@ -291,11 +306,12 @@ class Conduction(TermBase):
                        sim.plane_d, sim.norm_c, sim.nbr_start, sim.nbr_idx, sim.h,
                        sim.kernel, sim.w_norm, r.dh)
 
-    def _list_pairs(self, sim):
+    def _list_pairs(self, sim, norm=None):
+        """The rigid rows' pairs (``norm``: and the normalisation, :func:`rigid_pairs`)."""
         p = sim.particles
         cached, *lists = rigid_pairs(p.x, p.m, p.rho, p.heat_bc, sim.plane_n, sim.plane_d,
                                      sim.nbr_start, sim.nbr_idx, sim.h, sim.kernel,
-                                     sim.w_norm, self._pending_want, self._pending_carry)
+                                     sim.w_norm, self._pending_want, self._pending_carry, norm)
         self._pending_carry = None
         self._cached = cached
         self.pairs = (cached.copy(), *lists)

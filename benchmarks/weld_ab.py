@@ -1,0 +1,200 @@
+"""A switch of the solver on and off in blocks of one weld run: its cost, back to back.
+
+Resumes a weld from a run folder's checkpoint (a copy; ``--resume``), traces the surface once
+(the window the resumed run begins) and then advances the SPH side in blocks of ``--block``
+simulated seconds, the switch set alternately to its two values (``--switch``; the first block
+with the switch's old value). The switch must not change the results (a bit-for-bit speed-up:
+``benchmarks/bitwise.py`` checks that), so both halves step the same run; the alternation
+spreads the load of a shared machine and the slow drift of the state over both. Reported per
+value: CPU time of the process (``time.process_time``) and wall time per particle-step, steps,
+neighbour builds and rate evaluations, and their ratio.
+
+Switches:
+
+* ``norm_in_pairs`` — ``sph_server.terms.conduction.Conduction.norm_in_pairs``: after a
+  build, the Laplacian normalisation in the pass that lists the rigid pairs (True) or in a
+  pass of its own (False, before);
+* ``whole_lists`` — ``Conduction.whole_lists``: after a build, a row whose whole list is its
+  old row's, renumbered, with none of its particles changed, is found carried without the
+  walk over its entries within 2h (True), or every row walked (False, before);
+* ``after_build`` — both.
+
+``carried_at_builds``: ``Conduction.carried`` (planes, normalisations and pair lists carried
+across the last build of a block, of n rows) after every block with a build.
+
+``--sequential``: the window once with the old value and once, from the same checkpoint, with
+the new one (back to back in one process), and the two final states compared bit for bit
+(``bit_for_bit``, ``arrays_that_differ``). ``--only-new``: every block with the new value
+(with ``--profile``, a profile of the new code alone).
+
+Alternating blocks hold different builds and evaluations (the state decides them), so over a
+short window their per-particle-step costs differ by more than the switch does (46 steps:
+16.9 against 13.3 µs for a change worth 3 % in ``--sequential``); use ``--sequential`` for the
+number, the alternation for a profile of both.
+
+Usage::
+
+    python benchmarks/weld_ab.py --resume RUN_FOLDER --scene SCENE --end T_END
+        [--block 2.5e-7] [--switch norm_in_pairs] [--sequential | --only-new] [--json OUT]
+        [--profile]
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import json
+import os
+import pstats
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+
+#: switch name -> the Conduction attributes it sets (all to the same value)
+SWITCHES = {"norm_in_pairs": ("norm_in_pairs",), "whole_lists": ("whole_lists",),
+            "after_build": ("norm_in_pairs", "whole_lists")}
+
+
+def _switch(name):
+    """(setter(value), old value, new value) of a switch."""
+    if name not in SWITCHES:
+        raise SystemExit(f"--switch {name!r}: known switches are {sorted(SWITCHES)}")
+    from sph_server.terms.conduction import Conduction
+
+    def set_(value):
+        for attr in SWITCHES[name]:
+            setattr(Conduction, attr, value)
+
+    return set_, False, True
+
+
+def _same(a, b) -> bool:
+    """a and b hold the same bits (arrays: bytes, shape and dtype; other values: ==)."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.ascontiguousarray(a), np.ascontiguousarray(b)
+        return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+    return a == b
+
+
+def _resumed_window(args, tmp, schedule, prof):
+    """Resume the run in a fresh copy and advance it to ``args.end`` in blocks, the switch
+    set to ``schedule(k)`` for block k; returns (per-value totals, carried, sim)."""
+    import numba
+
+    import sph_server.run.loop as run_loop
+    from benchmarks.bitwise import _scene_copy
+    from benchmarks.weld_step import count_evaluations
+    from sph_server.base.scene import load_scene
+    from sph_server.run.runner import CoupledRun
+    from tests.direct_exchange import DirectExchange
+
+    run_loop.choose_threads = lambda n, own=0.0: numba.set_num_threads(1)
+    set_, old, new = _switch(args.switch)
+    tmp.mkdir()
+    scene = load_scene(_scene_copy(f"{args.scene}@{args.end}", tmp))
+    shutil.copytree(args.resume, tmp / "out", ignore=shutil.ignore_patterns("surfaces"))
+    run = CoupledRun(scene, tmp / "out", resume=True)
+    sim = run.sim
+    t_k, _ = run._window()
+    run._begin_window(DirectExchange(run), t_k)  # this window's heat sources
+    count = count_evaluations(sim)
+    tot = {v: {"cpu_s": 0.0, "wall_s": 0.0, "particle_steps": 0.0, "steps": 0, "builds": 0,
+               "evaluations": 0, "blocks": 0} for v in (old, new)}
+    cond = sim.term("conduction")
+    carried = []  # (planes, normalisations, pair lists carried, rows) after each block
+    t0_sim, k = sim.t, 0
+    while sim.t < args.end * (1 - 1e-12):
+        value = schedule(k)
+        set_(value)
+        t_next = min(sim.t + args.block, args.end)
+        s0, b0, e0, n0 = sim.stats.steps, sim.stats.neighbour_builds, count["n"], sim.particles.n
+        w0, c0 = time.perf_counter(), time.process_time()
+        if prof is not None:
+            prof.enable()
+        run._advance(t_next)
+        if prof is not None:
+            prof.disable()
+        r = tot[value]
+        r["cpu_s"] += time.process_time() - c0
+        r["wall_s"] += time.perf_counter() - w0
+        ds = sim.stats.steps - s0
+        r["steps"] += ds
+        r["particle_steps"] += ds * 0.5 * (n0 + sim.particles.n)
+        r["builds"] += sim.stats.neighbour_builds - b0
+        r["evaluations"] += count["n"] - e0
+        r["blocks"] += 1
+        if cond is not None and sim.stats.neighbour_builds != b0:
+            carried.append(list(cond.carried))
+        k += 1
+    set_(new)
+    return tot, carried, sim, t0_sim
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--resume", type=Path, required=True, help="run folder with a checkpoint")
+    ap.add_argument("--scene", required=True, help="that run's scene file")
+    ap.add_argument("--end", type=float, required=True, help="simulated time to stop at, s")
+    ap.add_argument("--block", type=float, default=2.5e-7, help="simulated s per block")
+    ap.add_argument("--switch", default="norm_in_pairs")
+    ap.add_argument("--sequential", action="store_true",
+                    help="instead of alternating blocks: the window with the old value, then "
+                         "again from the checkpoint with the new one, and their final states "
+                         "compared bit for bit")
+    ap.add_argument("--only-new", action="store_true",
+                    help="every block with the new value (a profile of the new code alone)")
+    ap.add_argument("--json", help="write the numbers here")
+    ap.add_argument("--profile", action="store_true",
+                    help="cProfile (CPU time) of the blocks, both values together")
+    args = ap.parse_args(argv)
+    _, old, new = _switch(args.switch)
+    prof = cProfile.Profile(time.process_time) if args.profile else None
+    res = {"switch": args.switch, "resume": str(args.resume), "t_end_s": args.end,
+           "mode": "sequential" if args.sequential else "alternating"}
+    with tempfile.TemporaryDirectory(prefix="keyhole-weldab-") as tmp:
+        tmp = Path(tmp)
+        if args.sequential:
+            tot_old, _, sim_old, t0 = _resumed_window(args, tmp / "old", lambda k: old, prof)
+            state_old = {k: v.copy() for k, v in sim_old.state().items()}
+            del sim_old
+            tot_new, carried, sim, _ = _resumed_window(args, tmp / "new", lambda k: new, prof)
+            state_new = sim.state()
+            differ = [k for k in state_old if not _same(state_old[k], state_new[k])]
+            res["bit_for_bit"] = not differ
+            res["arrays_that_differ"] = differ
+            tot = {old: tot_old[old], new: tot_new[new]}
+        else:
+            tot, carried, sim, t0 = _resumed_window(
+                args, tmp / "ab", (lambda k: new) if args.only_new else
+                (lambda k: old if k % 2 == 0 else new), prof)
+    res.update({"t_start_s": t0, "particles": sim.particles.n,
+                "load_avg_1min": os.getloadavg()[0], "carried_at_builds": carried})
+    for v in (old, new):
+        r = tot[v]
+        ps = max(r["particle_steps"], 1.0)
+        r["cpu_us_per_particle_step"] = r["cpu_s"] / ps * 1e6
+        r["wall_us_per_particle_step"] = r["wall_s"] / ps * 1e6
+        res[f"{args.switch}={v}"] = r
+    a, b = res[f"{args.switch}={old}"], res[f"{args.switch}={new}"]
+    if a["steps"] and b["steps"]:
+        res["cpu_ratio_new_over_old"] = (b["cpu_us_per_particle_step"]
+                                         / a["cpu_us_per_particle_step"])
+    print(json.dumps(res, indent=1))
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=1))
+    if prof is not None:
+        pstats.Stats(prof).sort_stats("tottime").print_stats(30)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
