@@ -25,9 +25,11 @@ symmetric, traceless) and temperature T.  With ``V_j = m_j / rho_j``,
   [GMS01, eqs. (4.1)-(4.4); Monaghan00]:
   ``dv_i/dt = sum_j m_j (sigma_i/rho_i^2 + sigma_j/rho_j^2 - Pi_ij I
   + f_ij^n (R_i + R_j)) . grad_i W_ij``,
-  ``f_ij = W(r_ij)/W(dp)`` (dp the initial spacing), ``R_i`` = ``-eps sigma'_aa/rho_i^2``
-  for each tensile principal stress ``sigma'_aa > 0`` (0 otherwise), rotated back from
-  the principal frame; ``eps = 0.3``, ``n = 4`` [GMS01, sect. 4].
+  ``f_ij = W(r_ij)/W(dp_ij)`` (dp_ij the pair's spacing in the stress-free state: the
+  initial spacing dx of the lattice, and for a particle that solidified closer than dx to
+  the solid, the spacing it froze at — :func:`activate_reference_spacing`), ``R_i`` =
+  ``-eps sigma'_aa/rho_i^2`` for each tensile principal stress ``sigma'_aa > 0`` (0
+  otherwise), rotated back from the principal frame; ``eps = 0.3``, ``n = 4`` [GMS01, sect. 4].
 
 Moduli from E and nu: 3D ``K = E/(3(1 - 2 nu))``; 2D is **plane stress** (a thin plate,
 the usual model of a 2D section that is free to expand out of plane):
@@ -67,8 +69,9 @@ Two users of the kernels:
   A liquid ``j`` takes no part in L (the solid deforms with its own particles; the
   correction M^-1 accounts for the missing ones).  A particle that melts leaves the solid
   with S = 0 and continues as fluid (Tait pressure, ``sph_server.fluid.wcsph``); one that
-  solidifies starts stress free at its current density and temperature
-  (:func:`update_solid_state`), moving with the solid it joins (:func:`join_solid_velocity`).
+  solidifies starts stress free at its current density, temperature and spacing
+  (:func:`update_solid_state`, :func:`activate_reference_spacing`), moving with the solid it
+  joins (:func:`join_solid_velocity`).
   With ``[solver] solid_substeps`` > 1 the simulation splits these rates (argument
   ``pairs`` of :func:`solid_rates`): the melt's reaction and gravity (slow, once per melt
   step) and the solid and clamp pairs (fast, every substep of its own stable step:
@@ -119,6 +122,13 @@ References
     forming in explicit dynamics, checked by the kinetic/internal energy ratio).
 [Olovsson05] L. Olovsson, K. Simonsson, M. Unosson, Selective mass scaling for explicit
     finite element analyses, Int. J. Numer. Meth. Engng 63 (2005) 1436.
+[Lindgren07] L.-E. Lindgren, Computational Welding Mechanics: Thermomechanical and
+    Microstructural Simulations, Woodhead (2007) (filler material in welding and deposition
+    models: elements are activated stress free in the current, deformed configuration —
+    the "quiet" and "inactive" element methods).
+[Michaleris14] P. Michaleris, Modeling metal deposition in heat transfer analyses of additive
+    manufacturing processes, Finite Elem. Anal. Des. 86 (2014) 51 (the quiet and inactive
+    element methods of material activation compared).
 """
 
 from __future__ import annotations
@@ -198,7 +208,7 @@ def elastic_stress(rho, S, T, active, rho_free, T_free, c2, alpha_lin, eps_as,
 
 
 @njit(cache=True)
-def update_solid_state(kind, phase, rho, T, out_solid, rho_free, T_free, S):
+def update_solid_state(kind, phase, rho, T, out_solid, rho_free, T_free, S, w_ref, w_dp):
     """Solid mask and stress-free state after the phases changed; returns the solid count.
 
     kind, phase : (n,) int8 — a solid is kind 0 with phase 0 (walls, kind 2, are not).
@@ -209,6 +219,11 @@ def update_solid_state(kind, phase, rho, T, out_solid, rho_free, T_free, S):
         A non-solid row gets ``rho_free = 0`` (the marker) and ``S = 0``: a particle that
         melts leaves the solid without stress.
     S : (n, dim, dim) float64 Pa — deviatoric stress, zeroed on non-solid rows.
+    w_ref : (n,) float64 1/m^dim — the artificial stress's ``W(dp_i)`` (module docstring):
+        set to ``w_dp`` on non-solid rows and on rows that have just become solid (the
+        lattice's spacing; :func:`activate_reference_spacing` then sets it for a particle
+        that froze closer than dx to the solid).
+    w_dp : W(dx), 1/m^dim.
     """
     count = 0
     dim = S.shape[1]
@@ -219,9 +234,11 @@ def update_solid_state(kind, phase, rho, T, out_solid, rho_free, T_free, S):
             if rho_free[i] == 0.0:
                 rho_free[i] = rho[i]
                 T_free[i] = T[i]
+                w_ref[i] = w_dp
         else:
             out_solid[i] = 0
             rho_free[i] = 0.0
+            w_ref[i] = w_dp
             for a in range(dim):
                 for b in range(dim):
                     S[i, a, b] = 0.0
@@ -273,6 +290,59 @@ def join_solid_velocity(joined, solid, v, x, nbr_start, nbr_idx, h, w_norm, kern
         if wsum > 0.0:
             for d in range(dim):
                 v[i, d] = vj_sum[d] / wsum
+            count += 1
+    return count
+
+
+@njit(cache=True)
+def activate_reference_spacing(joined, solid, n_transitions, x, nbr_start, nbr_idx, h, w_norm,
+                               kernel, w_dp, w_ref):
+    """Quiet activation of a solidified particle: its stress-free spacing is the one it froze at.
+
+    A particle that solidifies is activated stress free in its current configuration, as
+    filler material is in welding and deposition models [Lindgren07; Michaleris14]: S = 0 and
+    p = 0 at its current density and temperature (:func:`update_solid_state`) and, here, the
+    artificial stress's reference spacing of its pairs set to the spacing it froze at:
+    ``w_ref_i = max(W(dx), max_j W(r_ij))`` over its solid neighbours j, so that in
+    ``f_ij = W(r_ij) / max(w_ref_i, w_ref_j)`` (:func:`solid_rates`) the pair starts at
+    ``f_ij <= 1`` as every pair of the stress-free lattice does [GMS01, sect. 4: ``f = W(r)/W(dp)``
+    with dp the spacing of the unstressed particles].  Without it a melt particle that froze
+    at r < dx beside the solid starts its pairs at ``f_ij^4 = (W(r)/W(dx))^4`` (7 at 0.7 dx,
+    Wendland C2, h = 1.3 dx): once it is in tension (its thermal contraction as it cools),
+    the pair's artificial repulsion ``eps f_ij^4 sigma/rho^2`` exceeds the attraction
+    ``sigma/rho^2`` of the tension itself where ``eps f^4 > 1`` (r < 0.82 dx at eps = 0.3),
+    so the pair pushes itself apart, which stretches the particle further: its tension grows
+    without bound (a 2D block: -2.6 GPa for 50 K of cooling whose constrained thermal stress
+    is 0.18 GPa; the tiny weld's frozen melt: tens of GPa, ``docs/results.md``).
+
+    Rows of the stress-free lattice (``n_transitions == 0``: never melted) keep
+    ``w_ref = W(dx)``, so a solid that never melts runs as before, bit for bit.
+
+    joined : (n,) int8 — rows that just became solid;  solid : (n,) int8;
+    n_transitions : (n,) int16 — phase changes so far (0: the initial lattice);
+    x : (n, dim) float64 m;  nbr_start (n+1,) int64, nbr_idx (nnz,) int32;  h m;  w_norm;
+    kernel int;  w_dp : W(dx), 1/m^dim;  w_ref : (n,) float64 1/m^dim, joined rows written.
+    Returns the number of rows whose reference spacing came out below dx.
+    """
+    n = x.shape[0]
+    r2max = support_radius2(h)
+    count = 0
+    for i in range(n):
+        if not joined[i] or not solid[i] or n_transitions[i] == 0:
+            continue
+        w_max = w_dp
+        for kk in range(nbr_start[i], nbr_start[i + 1]):
+            j = nbr_idx[kk]
+            if j == i or not solid[j]:
+                continue
+            r2 = distance2(x, i, x, j)
+            if r2 >= r2max:
+                continue
+            w = kernel_w(math.sqrt(r2), h, w_norm, kernel)
+            if w > w_max:
+                w_max = w
+        w_ref[i] = w_max
+        if w_max > w_dp:
             count += 1
     return count
 
@@ -349,8 +419,8 @@ def fn_power(q, n_as):
 @njit(cache=True, parallel=True)
 def solid_rates(x, v, m, rho, S, sig, R, solid, mobile, rho_eff, p_wall, v_visc,
                 nbr_start, nbr_idx, h, kernel, w_norm, shear_mod, c_solid, alpha_solid,
-                n_as, w_dp, c0, alpha_fluid, nu, gravity, inv_inertia, pairs, support, c2_contact,
-                out_a, out_drho, out_dS):
+                n_as, w_dp, w_ref, c0, alpha_fluid, nu, gravity, inv_inertia, pairs, support,
+                c2_contact, out_a, out_drho, out_dS):
     """Rates of the elastic solid particles inside the melt run (module docstring).
 
     ``pairs`` picks the neighbours that contribute (the split of multiple time stepping,
@@ -378,7 +448,10 @@ def solid_rates(x, v, m, rho, S, sig, R, solid, mobile, rho_eff, p_wall, v_visc,
         otherwise);
     nbr_start (n+1,) int64, nbr_idx (nnz,) int32;  h m;  kernel int;  w_norm kernel norm.;
     shear_mod : Pa;  c_solid : m/s (P-wave speed, for Pi_ij of solid pairs);
-    alpha_solid : -;  n_as : artificial-stress exponent;  w_dp : W(dx), 1/m^dim;
+    alpha_solid : -;  n_as : artificial-stress exponent;  w_dp : W(dx), 1/m^dim (the
+    contact's threshold);  w_ref : (n,) float64 1/m^dim — ``W(dp_i)`` of the artificial
+    stress, ``f_ij = W(r_ij)/max(w_ref_i, w_ref_j)`` (:func:`activate_reference_spacing`; W(dx)
+    on the lattice);
     c0 : m/s, alpha_fluid : -, nu : m^2/s — the melt's, for the reaction of its wall force;
     gravity : (dim,) float64 m/s^2;  inv_inertia : 1/s of the mass scaling (module docstring;
     every solid acceleration is multiplied by it, 1.0 exactly without scaling);
@@ -469,7 +542,7 @@ def solid_rates(x, v, m, rho, S, sig, R, solid, mobile, rho_eff, p_wall, v_visc,
                 pi_ij = -alpha_solid * c_solid * mu_ij / (0.5 * (rho_i + rho_j))
             fn = 0.0
             if n_as > 0.0:
-                fn = fn_power(kernel_w(r, h, w_norm, kernel) / w_dp, n_as)
+                fn = fn_power(kernel_w(r, h, w_norm, kernel) / max(w_ref[i], w_ref[jj]), n_as)
             rj2 = 1.0 / (rho_j * rho_j)
             for a in range(dim):
                 s = 0.0

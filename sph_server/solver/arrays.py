@@ -9,7 +9,7 @@ import functools
 import numpy as np
 
 from sph_server.base import particles as P
-from sph_server.solid.elastic_solid import join_solid_velocity, update_solid_state
+from sph_server.solid.elastic_solid import activate_reference_spacing, join_solid_velocity, update_solid_state
 
 _EMPTY1 = np.empty(0, dtype=np.float64)
 _EMPTY2 = np.empty((0, 0), dtype=np.float64)
@@ -97,6 +97,7 @@ class ArraysMixin:
             grow("rho_free", (n,))
             grow("T_free", (n,))
             grow("join_pending", (n,), np.int8)
+            grow("w_ref", (n,))
             self.S0 = np.empty((n, dim, dim))
             self.sig = np.zeros((n, dim, dim))
             self.R_as = np.zeros((n, dim, dim))
@@ -137,11 +138,16 @@ class ArraysMixin:
             fresh = (p.kind == P.KIND_MATTER) & (p.phase == P.PHASE_SOLID) & (self.rho_free == 0.0)
             self.join_pending[fresh] = 1
             self.n_solid = update_solid_state(p.kind, p.phase, p.rho, p.T, self.solid,
-                                              self.rho_free, self.T_free, self.S)
+                                              self.rho_free, self.T_free, self.S, self.w_ref,
+                                              self.w_dp)
             if (self.nbr_start is not None and self.nbr_start.shape[0] == p.n + 1
                     and np.isfinite(self._disp_bound) and self.join_pending.any()):
                 join_solid_velocity(self.join_pending, self.solid, p.v, p.x, self.nbr_start,
                                     self.nbr_idx, self.h, self.w_norm, self.kernel)
+                # stress free at the spacing it froze at (the artificial stress's f_ij)
+                activate_reference_spacing(self.join_pending, self.solid, p.n_transitions, p.x,
+                                           self.nbr_start, self.nbr_idx, self.h, self.w_norm,
+                                           self.kernel, self.w_dp, self.w_ref)
                 self.join_pending[:] = 0
             np.logical_or(self.mobile.view(bool), self.solid.view(bool),
                           out=self.moving.view(bool))

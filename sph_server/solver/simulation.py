@@ -36,7 +36,9 @@ Solid particles (kind 0, phase solid) follow ``[physics] solid``:
   clamp the solid.  Melting (``PhaseChangeStep`` then ``refresh_masks``) turns a solid
   particle into fluid with S = 0 and Tait pressure; solidification makes a fluid particle
   solid, stress free at its current density and temperature.  The time step gets the
-  ``"elastic"`` limit ``cfl h / (c_p + |v|max)``, ``c_p = sqrt((K + 2 mu (1 - 1/dim))/rho_s)``.
+  ``"elastic"`` limit ``cfl h / (c_p + |v|max)``, ``c_p = sqrt((K + 2 mu (1 - 1/dim))/rho_s)``,
+  and the ``"neighbour_skin"`` limit (:meth:`Simulation._skin_dt`: no moving particle past
+  0.45 skin in a step, below the half skin the neighbour list allows).
   With ``[solver] solid_substeps`` = N > 1 or ``"auto"`` (N = 256) the melt step may be
   up to N of those: the solid's own stress and motion advance in ``k = ceil(dt/dt_solid)``
   substeps inside it while the melt-solid forces are exchanged at the melt step, the
@@ -95,7 +97,8 @@ class Simulation(ArraysMixin, StepMixin):
     elastic : bool — ``[physics] solid == "elastic"``; then also ``S (n, dim, dim) Pa``
         (deviatoric stress, integrated), ``dS`` (its rate, Pa/s), ``solid (n,) int8``,
         ``rho_free (n,) kg/m^3`` and ``T_free (n,) K`` (each solid particle's stress-free
-        state), ``K, mu`` (Pa) and ``c_solid`` (m/s, P-wave speed).
+        state), ``w_ref (n,) 1/m^dim`` (the artificial stress's W of its stress-free spacing:
+        W(dx), or the spacing it froze at), ``K, mu`` (Pa) and ``c_solid`` (m/s, P-wave speed).
     """
 
     def __init__(self, scene, particles, materials=(), params_table=None):
@@ -322,7 +325,7 @@ class Simulation(ArraysMixin, StepMixin):
         self._wall_rows = None
         n_old = self._n_alloc
         for name in ("a", "drho", "dh", "k", "c", "S", "dS", "rho_free", "T_free",
-                     "join_pending", "a_fast", "drho_fast"):
+                     "join_pending", "w_ref", "a_fast", "drho_fast"):
             arr = getattr(self, name, None)
             if arr is not None and arr.shape[0] == n_old and n_old > 0:
                 setattr(self, name, arr[order])
@@ -391,8 +394,8 @@ class Simulation(ArraysMixin, StepMixin):
             solid_rates(p.x, p.v, p.m, p.rho, self.S, self.sig, self.R_as, self.solid,
                         self.mobile, _EMPTY1, _EMPTY1, _EMPTY2, self.nbr_start, self.nbr_idx,
                         self.h, self.kernel, self.w_norm, self.mu, self.c_solid_av,
-                        self.alpha_solid, self.n_as, self.w_dp, self.c0, self.alpha, self.nu,
-                        self.gravity, 1.0 / self.solid_inertia, PAIRS_INTERNAL,
+                        self.alpha_solid, self.n_as, self.w_dp, self.w_ref, self.c0, self.alpha,
+                        self.nu, self.gravity, 1.0 / self.solid_inertia, PAIRS_INTERNAL,
                         self.solid_support, self.c2_solid, a, drho, dS)
 
     def _evaluate(self, a, drho, dh, dS=_EMPTY3, fast=True):

@@ -30,6 +30,10 @@ def simulation_state(sim) -> dict:
         st.update({"solid_S": sim.S.copy(), "rate_dS": sim.dS.copy(),
                    "solid_rho_free": sim.rho_free.copy(),
                    "solid_T_free": sim.T_free.copy()})
+        if np.any(sim.w_ref != sim.w_dp):
+            # only once a particle froze closer than dx (activate_reference_spacing): a
+            # checkpoint without it has every row at W(dx), and keeps its earlier format
+            st["solid_w_ref"] = sim.w_ref.copy()
     if sim.multirate:
         st.update({"rate_a_solid": sim.a_fast.copy(),
                    "rate_drho_solid": sim.drho_fast.copy()})
@@ -60,6 +64,8 @@ def restore_simulation(cls, scene, state: dict, stats: dict | None = None):
         sim.dS[:] = state["rate_dS"]
         sim.rho_free[:] = state["solid_rho_free"]
         sim.T_free[:] = state["solid_T_free"]
+        # without the key every row is at the lattice's W(dx) (simulation_state)
+        sim.w_ref[:] = state["solid_w_ref"] if "solid_w_ref" in state else sim.w_dp
     sim._update_masks()
     sim.a[:] = state["rate_a"]
     sim.drho[:] = state["rate_drho"]

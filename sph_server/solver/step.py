@@ -17,6 +17,16 @@ from sph_server.solver.integrator import (SolverError, correct, correct_stress, 
                                          max_speed_accel, predict, predict_stress, select_dt,
                                          serial_below)
 
+#: The neighbour list (radius 2h + skin) stays valid while every particle has moved less
+#: than this fraction of the skin since it was built (two particles then close in by less
+#: than the skin); past it the list is rebuilt, and a step that alone moves a particle past
+#: it on a fresh list is halved (with the solid's substeps).
+SKIN_STEP_FRACTION = 0.5
+#: The ``neighbour_skin`` limit keeps the predicted displacement of a step to this share of
+#: what the check allows (``SKIN_STEP_FRACTION * skin``): the bound uses the accelerations
+#: at the step's start, and the substeps' own (fast) solid accelerations change inside it.
+SKIN_LIMIT_SAFETY = 0.9
+
 
 class StepMixin:
     """:meth:`step` (with retries and the multirate elastic substeps) and the dt limits."""
@@ -38,6 +48,34 @@ class StepMixin:
         """The solid's stable step cfl h / (c_p/sqrt(s) + |v|max) (s; s the mass scaling, its
         waves travel at c_p/sqrt(s)); vmax in m/s."""
         return self.scene.solver.cfl * self.h / (self.c_solid / math.sqrt(self.solid_inertia) + vmax)
+
+    def _skin_dt(self):
+        """The ``neighbour_skin`` limit (s): the largest dt whose displacement bound
+        ``dt (|v|max + dt/2 |a|max)`` is ``C skin``, ``C = SKIN_LIMIT_SAFETY *
+        SKIN_STEP_FRACTION`` (0.45), i.e. ``dt = 2 C skin / (|v|max + sqrt(|v|max^2 +
+        2 |a|max C skin))``; +inf if nothing moves or accelerates.
+
+        Why: the acoustic (``cfl h / (c0 + |v|)``) and elastic (``cfl h / (c_p/sqrt(s) +
+        |v|)``) limits let a particle move up to ``cfl h |v| / (c + |v|)`` per step, which is
+        more than the ``SKIN_STEP_FRACTION skin = 0.1 h`` (skin_factor 0.1 of 2h) the neighbour
+        list allows once |v| > 2/3 c (100 m/s at c0 = 150 m/s) — and with the solid's
+        substeps the melt step may be up to ``solid_substeps`` elastic steps long.  Such a
+        step (frozen spatter flying at ~200 m/s in the tiny weld) was halved by the substep
+        displacement check every time it was tried.  ``|v|max`` and ``|a|max`` are over every
+        moving particle and ``a`` the rates at the step's start, as in the check's own bound
+        (:meth:`_motion_bound`: the limit is the dt at which that bound reaches ``C skin``).
+        With substeps ``a`` is only the solid's slow part: its fast (stress) acceleration
+        rings many times inside a melt step, and ``dt^2/2`` times it would bound the
+        displacement of that ringing far above its amplitude (with it in, the
+        free-expansion block of ``test_elastic_substeps`` took 10 melt steps of at most 203
+        substeps instead of 5 of 256); the check measures the substeps' real displacement,
+        and ``SKIN_LIMIT_SAFETY`` leaves it room.  Only the elastic solid's term asks for it
+        (``sph_server.terms.elastic``): a rigid run keeps its limits as they were."""
+        vmax, amax = max_speed_accel(self.particles.v, self.a, self.moving)
+        reach = SKIN_LIMIT_SAFETY * SKIN_STEP_FRACTION * self.skin
+        if reach <= 0.0 or (vmax <= 0.0 and amax <= 0.0):
+            return math.inf
+        return 2.0 * reach / (vmax + math.sqrt(vmax * vmax + 2.0 * amax * reach))
 
     def _motion_bound(self, dt):
         """Upper bound on any particle's displacement in a step of dt (m)."""
@@ -78,7 +116,7 @@ class StepMixin:
         if dt < self.scene.solver.dt_min and governing != "schedule":
             raise SolverError(f"dt = {dt:.3e} s from limit '{governing}' is below "
                               f"solver.dt_min = {self.scene.solver.dt_min:.3e} s")
-        if self._disp_bound + self._motion_bound(dt) > 0.5 * self.skin:
+        if self._disp_bound + self._motion_bound(dt) > SKIN_STEP_FRACTION * self.skin:
             self._rebuild_neighbours()
             self._evaluate(self.a, self.drho, self.dh, self.dS)  # same state, new order
         p = self.particles
@@ -113,7 +151,8 @@ class StepMixin:
                 if self.elastic:
                     correct_stress(self.S, self.S0, self.dS, self.dS_new, self.solid, dt)
             bad = self._first_bad_field()
-            past_skin = mr and bad is None and self._disp_bound + bound > 0.5 * self.skin
+            past_skin = (mr and bad is None
+                         and self._disp_bound + bound > SKIN_STEP_FRACTION * self.skin)
             if bad is None and not past_skin:
                 break
             if not past_skin:

@@ -4,15 +4,17 @@
   Hooke's law with the Jaumann rate, thermal strain and the artificial stress [GMS01]
   (``sph_server.solid.elastic_solid``: formulas and sources); the melt sees them as moving Adami
   walls and they take the reaction pair by pair.  Its integrated state (the deviatoric stress
-  ``S``, its stress-free ``rho_free``, ``T_free``) lives beside x, v, rho in the Simulation,
+  ``S``, its stress-free ``rho_free``, ``T_free``, ``w_ref``) lives beside x, v, rho in the Simulation,
   which integrates it (and, with ``[solver] solid_substeps``, in substeps:
   ``Simulation._multirate_step``).
 * ``rigid`` — the "none" of this kind: solid particles stay fixed, are walls for the melt
   (``sph_server.terms.fluid``) and only conduct heat.
 
 Time-step limit ``elastic`` cfl h / (c_p/sqrt(s) + |v|max) (s the mass scaling, ``[solver]
-solid_mass_scaling``; times the substep cap with substeps) and ``force`` when the melt gives
-none.
+solid_mass_scaling``; times the substep cap with substeps), ``force`` when the melt gives
+none, and ``neighbour_skin`` (``Simulation._skin_dt``): dt (|v|max + dt/2 |a|max) <= 0.45
+skin over every moving particle, so that no particle (a fast frozen drop included) moves
+past the half skin the neighbour list allows in one step.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ class ElasticSolid(TermBase):
     name = "elastic"
     reads_temperature = True
     fields = (Field("S", "(n, dim, dim)", "Pa"), Field("rho_free", "(n,)", "kg/m^3"),
-              Field("T_free", "(n,)", "K"))
+              Field("T_free", "(n,)", "K"), Field("w_ref", "(n,)", "1/m^dim"))
 
     def __init__(self, scene, sim):
         """The stress S, rho_free and T_free live on the Simulation, which integrates them
@@ -61,7 +63,7 @@ class ElasticSolid(TermBase):
                     sim.mobile, sim.rho_eff if fl else _EMPTY1,
                     sim.p_wall if fl else _EMPTY1, sim.v_visc if fl else _EMPTY2,
                     sim.nbr_start, sim.nbr_idx, sim.h, sim.kernel, sim.w_norm,
-                    sim.mu, sim.c_solid_av, sim.alpha_solid, sim.n_as, sim.w_dp,
+                    sim.mu, sim.c_solid_av, sim.alpha_solid, sim.n_as, sim.w_dp, sim.w_ref,
                     sim.c0, sim.alpha, sim.nu, sim.gravity, 1.0 / sim.solid_inertia,
                     PAIRS_COUPLING if mr else PAIRS_ALL, sim.solid_support, sim.c2_solid, r.a,
                     _EMPTY1 if mr else r.drho, _EMPTY3 if mr else r.dS)
@@ -78,6 +80,9 @@ class ElasticSolid(TermBase):
                else sim._elastic_dt(vmax)}
         if amax > 0:
             lim["force"] = sv.force_factor * math.sqrt(sim.h / amax)
+        skin = sim._skin_dt()  # no particle past what the neighbour list allows in a step
+        if skin < math.inf:
+            lim["neighbour_skin"] = skin
         return lim
 
 

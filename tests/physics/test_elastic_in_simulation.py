@@ -425,16 +425,22 @@ def test_column_on_wall_under_its_weight():
     assert sim.particles.x[sim.solid.view(bool), 1].min() > 0.0  # the wall holds it
 
 
+def melt_on_solid(*extra_boxes):
+    """An 8 x 4 solid with a 4 x 2 block of melt at 1000 K on it (below the solidus: it
+    freezes at the first PhaseChangeStep), plus ``extra_boxes``; the Simulation."""
+    boxes = [solid_box(8, 4),
+             {"kind": "fluid", "lower": [2 * DX, 4 * DX], "upper": [6 * DX, 6 * DX],
+              "temperature": 1000.0}, *extra_boxes]
+    sc = scene(boxes, {"fluid": True, "phase_change": True},
+               fluid={"c0": 50.0, "rho0": IRON.rho_s})
+    return Simulation.from_scene(sc)
+
+
 def test_solidified_particles_start_stress_free():
     """Melt particles whose enthalpy is below the solidus become solid at the first
     PhaseChangeStep: in ``solid``, out of ``mobile``, with their current density and
     temperature as the stress-free state (so their elastic pressure starts at zero)."""
-    boxes = [solid_box(8, 4),
-             {"kind": "fluid", "lower": [2 * DX, 4 * DX], "upper": [6 * DX, 6 * DX],
-              "temperature": 1000.0}]
-    sc = scene(boxes, {"fluid": True, "phase_change": True},
-               fluid={"c0": 50.0, "rho0": IRON.rho_s})
-    sim = Simulation.from_scene(sc)
+    sim = melt_on_solid()
     p = sim.particles
     was_fluid = p.phase == P.PHASE_LIQUID
     assert was_fluid.sum() == 8 and np.all(sim.rho_free[was_fluid] == 0.0)

@@ -21,8 +21,8 @@ import pytest
 
 from sph_server.base.kernels import kernel_dw_over_r, kernel_sigma, kernel_w
 from sph_server.solver.simulation import Simulation
-from tests.physics.test_elastic_in_simulation import (DX, IRON, column_under_gravity, one_thread,  # noqa: F401
-                                                      scene, solid_box)
+from tests.physics.test_elastic_in_simulation import (DX, IRON, column_under_gravity, melt_on_solid,  # noqa: F401
+                                                      one_thread, scene, solid_box)
 
 
 def heated_block_on_support(support, n=10, dT=500.0):
@@ -121,14 +121,8 @@ def test_solidified_particles_move_with_the_solid_they_join():
     from sph_server.base import particles as P
     from sph_server.heat.phase_change import PhaseChangeStep
 
-    boxes = [solid_box(8, 4),
-             {"kind": "fluid", "lower": [2 * DX, 4 * DX], "upper": [6 * DX, 6 * DX],
-              "temperature": 1000.0},
-             {"kind": "fluid", "lower": [2 * DX, 12 * DX], "upper": [3 * DX, 13 * DX],
-              "temperature": 1000.0}]
-    sc = scene(boxes, {"fluid": True, "phase_change": True},
-               fluid={"c0": 50.0, "rho0": IRON.rho_s})
-    sim = Simulation.from_scene(sc)
+    sim = melt_on_solid({"kind": "fluid", "lower": [2 * DX, 12 * DX], "upper": [3 * DX, 13 * DX],
+                         "temperature": 1000.0})
     p = sim.particles
     was_fluid = p.phase == P.PHASE_LIQUID
     drop = was_fluid & (p.x[:, 1] > 10 * DX)
