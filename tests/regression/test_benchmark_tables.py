@@ -30,3 +30,31 @@ def test_depth_at_interpolates_and_crossing_takes_the_first_trace():
     assert crossing(rows, 10.0, "d") == 1.0
     assert crossing(rows, 11.0, "d") == 3.0
     assert crossing(rows, 31.0, "d") is None
+
+
+def test_frame_mass_books_what_left_the_plate_for_the_full_body(tmp_path):
+    """benchmarks/frame_mass.py: M(0) - M(t) over the frames of particles.pvd, times the
+    summary's full-body factor (docs/results.md, the seeds of the resolution series)."""
+    import json
+
+    import meshio
+    import numpy as np
+
+    from frame_mass import mass_left
+
+    (tmp_path / "frames").mkdir()
+    masses = [np.full(4, 2.0), np.array([2.0, 2.0, 1.5]), np.array([2.0, 1.0])]
+    entries = []
+    for k, m in enumerate(masses):
+        name = f"frames/particles_{k:06d}.vtu"
+        pts = np.zeros((m.size, 3))
+        meshio.write(tmp_path / name, meshio.Mesh(pts, [("vertex", np.arange(m.size)[:, None])],
+                                                  point_data={"m": m}))
+        entries.append(f'<DataSet timestep="{2e-4 * k}" group="" part="0" file="{name}"/>')
+    (tmp_path / "particles.pvd").write_text(
+        '<?xml version="1.0"?><VTKFile type="Collection"><Collection>'
+        + "".join(reversed(entries)) + "</Collection></VTKFile>")
+    (tmp_path / "summary.json").write_text(json.dumps({"symmetry": {"full_body_factor": 4}}))
+    rows = mass_left(tmp_path)
+    assert [t for t, _ in rows] == pytest.approx([0.0, 2e-4, 4e-4])
+    assert [dm for _, dm in rows] == pytest.approx([0.0, 4 * 2.5, 4 * 5.0])
