@@ -27,7 +27,9 @@ import yaml
 
 from .helpers import ENV, kill_all
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
+# generous limits: on a fresh machine the compose volume's numba cache is cold, so the server
+# compiles every kernel inside the test (minutes when the machine is under load)
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(900)]
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY_SCENE = "tests/data/tiny_spot_weld.toml"
@@ -165,7 +167,7 @@ def test_compose_services_run_end_to_end(tmp_path):
             with open(tmp_path / f"{name}.out", "w") as so, open(tmp_path / f"{name}.err", "w") as se:
                 procs[name] = subprocess.Popen(argv, cwd=ROOT, env=svc_env, stdout=so, stderr=se)
         for name in ("sph-server", "raytracer"):
-            rc = procs[name].wait(200)
+            rc = procs[name].wait(800)
             assert rc == 0, f"{name} exited {rc}: " + (tmp_path / f"{name}.err").read_text()[-3000:]
     finally:
         kill_all(*procs.values())
