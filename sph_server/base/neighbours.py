@@ -4,8 +4,10 @@ The list is CSR (``docs/internals.md``): ``nbr_start : (n+1,) int64`` and
 ``nbr_idx : (nnz,) int32``; the neighbours of ``i`` are
 ``nbr_idx[nbr_start[i]:nbr_start[i+1]]`` — every ``j != i`` with
 ``|x_i - x_j| < radius``.  The solver builds the list with ``radius = 2h + skin`` and
-reuses it while no particle has moved more than ``skin / 2`` since the build
-(Verlet 1967): every pair within ``2h`` at a later step is then still in the list.
+reuses it while no two particles can have closed in by more than the skin since the build
+(Verlet 1967): every pair within ``2h`` at a later step is then still in the list
+(``[solver] neighbour_check``: the fastest particle's bound against half the skin, or
+:func:`pair_closing_bound`, each particle's own displacement).
 
 Cells have edge ``>= radius / 2``, so neighbours of a particle lie in the block of
 ``5^dim`` cells around its own.  The build is two passes over particles (count, fill), each
@@ -314,3 +316,110 @@ def brute_force_neighbours(x, radius):
     nbr_idx = np.empty(int(nbr_start[-1]), dtype=np.int32)
     _brute_rows(x, r2max, nbr_start, nbr_idx, True)
     return nbr_start, nbr_idx
+
+
+# ---------------------------------------------------------------------- the list's validity
+@njit(cache=True)
+def pair_closing_bound(x, x_ref, v, a, moving, dt, mult, far, offset, out_d):
+    """The Verlet criterion on each particle's own displacement since the build.
+
+    A list built with radius ``R = 2h + skin`` at positions ``x_ref`` holds every pair that
+    is within ``2h`` at positions ``x`` as long as no pair outside it has closed in by more
+    than the skin; a pair (i, j) closes in by at most ``d_i + d_j``, ``d_i = |x_i - x_ref,i|``
+    (triangle inequality), so the list is valid while the two largest displacements sum to
+    at most the skin (Allen & Tildesley, *Computer Simulation of Liquids*, 2nd ed. 2017,
+    sect. 5.3.3; LAMMPS ``neigh_modify check yes`` builds when any particle moved more than
+    half the skin, the same bound with ``d_2 = d_1``).  For a step of ``dt`` still to come
+    each ``d_i`` is bounded by ``|x_i - x_ref,i| + dt (|v_i| + dt/2 |a_i|)`` on moving rows
+    (the predictor ``x += dt v + dt^2/2 a`` moves a particle by at most that for every
+    dt' <= dt, so a halved retry stays inside the bound); ``dt = 0`` gives the displacement
+    now.  ``offset`` (m) is added to every ``d_i``: a bound on what the reference is known
+    to lack (a resume from a checkpoint without ``x_ref``: the fastest-particle bound).
+
+    Symmetry ghosts (``sph_server.base.symmetry``) move as their source, by the same
+    distance: row i counts ``mult[i] = 1 +`` (its ghosts) times among the displacements,
+    so a particle and its own mirror image (closing in by ``2 d_i``) are two entries.
+
+    A particle whose row was empty at the build (``far[i] >= 0``: no particle of the full
+    mirrored body within R) comes within 2h of no particle j while ``d_i + max_j d_j <=
+    far[i] = D_i - 2h``, D_i its distance to the nearest other particle (images of itself
+    included) at the build (:func:`isolated_reach`): every pair (i, j) is then safe
+    whatever j, and i is left out of the two largest.  Where that fails it is counted as
+    any other row (its pairs were at least R apart).  Spatter flying away from the melt
+    then stops setting the builds once its gap exceeds its flight.
+
+    Parameters
+    ----------
+    x, v, a : (>= n, dim) float64 — positions (m), velocities (m/s), accelerations (m/s^2);
+        only the first n rows (the real ones) are read.
+    x_ref : (n, dim) float64, m — positions at the build.
+    moving : (>= n,) int8 — rows the predictor moves.
+    dt : float, s — the step to come (0: none).
+    mult : (n,) int64 — 1 + the ghosts of each row.
+    far : (n,) float64, m — ``D_i - 2h`` for rows empty at the build, -1 for the others.
+    offset : float, m.
+    out_d : (n,) float64 — scratch, written with each row's bound d_i.
+
+    Returns
+    -------
+    d_1 + d_2 : float, m — the two largest d_i (with multiplicity) of the rows not held to
+    their own gap. The list holds for the step while it is <= skin.
+    """
+    n, dim = x_ref.shape
+    m_all = 0.0
+    n_far = 0
+    for i in range(n):
+        s = 0.0
+        for d in range(dim):
+            dd = x[i, d] - x_ref[i, d]
+            s += dd * dd
+        di = s ** 0.5 + offset
+        if moving[i]:
+            sv = 0.0
+            sa = 0.0
+            for d in range(dim):
+                sv += v[i, d] * v[i, d]
+                sa += a[i, d] * a[i, d]
+            di += dt * (sv ** 0.5 + 0.5 * dt * sa ** 0.5)
+        out_d[i] = di
+        if di > m_all:
+            m_all = di
+        if far[i] >= 0.0:
+            n_far += 1
+    m1 = 0.0
+    m2 = 0.0
+    for i in range(n):
+        di = out_d[i]
+        if n_far and far[i] >= 0.0 and di + m_all <= far[i]:
+            continue
+        if di > m1:
+            m2 = di if mult[i] > 1 else m1
+            m1 = di
+        elif di > m2:
+            m2 = di
+    return m1 + m2
+
+
+@njit(cache=True)
+def isolated_reach(x_full, rows, n, support, out_far):
+    """``out_far[i] = D_i - support`` for the rows ``rows`` (empty at the build), by brute
+    force over the full body: D_i is the distance from ``x_full[i]`` to the nearest point
+    of ``x_full`` other than itself (``x_full``: the n real rows, then their mirror images
+    image by image, ``sph_server.base.symmetry.full_body_images``; its own images count).
+
+    x_full : (M n, dim) float64, m; rows : (k,) int64; support : float, m (2h);
+    out_far : (n,) float64, written at ``rows``."""
+    m, dim = x_full.shape
+    for r in range(rows.shape[0]):
+        i = rows[r]
+        best = np.inf
+        for k in range(m):
+            if k == i:
+                continue
+            s = 0.0
+            for d in range(dim):
+                dd = x_full[k, d] - x_full[i, d]
+                s += dd * dd
+            if s < best:
+                best = s
+        out_far[i] = best ** 0.5 - support

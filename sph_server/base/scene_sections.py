@@ -14,6 +14,8 @@ from sph_server.base.kernels import KERNEL_CODES
 
 #: ``[solver] conduction`` choices (see SolverConfig)
 CONDUCTION_METHODS = ("corrected", "mirror", "cleary_monaghan")
+#: ``[solver] neighbour_check`` choices (see SolverConfig)
+NEIGHBOUR_CHECKS = ("fastest", "pairs")
 
 
 @dataclass(frozen=True)
@@ -175,6 +177,16 @@ class SolverConfig:
     dt_max : float, s — upper bound on dt. Default: none (inf).
     dt_min : float, s — a step that needs a smaller dt stops the run. Default 0.
     skin_factor : float — neighbour-list skin = skin_factor * 2h. Default 0.1.
+    neighbour_check : str — when the neighbour list (radius 2h + skin) is rebuilt
+        (``sph_server.solver.step.StepMixin._list_expires``): ``"fastest"`` (default) when the
+        sum over the steps since the build of the fastest particle's displacement bound
+        ``dt (|v|max + dt/2 |a|max)`` would pass half the skin; ``"pairs"`` when the two
+        largest displacements of single particles since the build (their own positions,
+        symmetry ghosts counted, spatter with an empty row held to its own gap) could sum
+        to more than the skin (the Verlet criterion,
+        ``sph_server.base.neighbours.pair_closing_bound``): fewer builds, the same pairs
+        within 2h; results move by the builds' other timing (summation order, and the
+        heat sources re-deposited at builds with ``source_follow = "beam"``).
     max_retries : int — halvings of dt for a non-finite step before giving up. Default 6.
     memory_limit_GB : float, GB — a scene whose estimated memory (particles from the boxes
         and dx, times ``BYTES_PER_PARTICLE`` measured per dimension) exceeds this is refused
@@ -217,6 +229,7 @@ class SolverConfig:
     dt_max: float = math.inf
     dt_min: float = 0.0
     skin_factor: float = 0.1
+    neighbour_check: str = "fastest"
     max_retries: int = 6
     memory_limit_GB: float = 16.0
     heating_fraction: float = 0.1
@@ -240,6 +253,9 @@ class SolverConfig:
             err("dt_min", f"must be >= 0 and < dt_max, got {self.dt_min}")
         if not 0 <= self.skin_factor <= 1:
             err("skin_factor", f"must be in [0, 1], got {self.skin_factor}")
+        if self.neighbour_check not in NEIGHBOUR_CHECKS:
+            err("neighbour_check", f"must be one of {list(NEIGHBOUR_CHECKS)}, got "
+                f"{self.neighbour_check!r}")
         if not 0 <= self.max_retries <= 60:
             err("max_retries", f"must be in [0, 60], got {self.max_retries}")
         if not self.memory_limit_GB > 0:

@@ -30,7 +30,9 @@ neighbourhood; the pair sums differ from a full-body run only in the order of su
 (round-off, about 1e-15 relative per evaluation).
 
 The ghost set is rebuilt at every neighbour rebuild (Verlet: a real particle that comes within
-2h of a plane before the next rebuild was within ``2h + skin/2`` at the rebuild); before it,
+2h of a plane before the next rebuild was within ``2h + skin/2`` at the rebuild, or within
+``2h + skin`` with ``neighbour_check = "pairs"``, whose bound counts a ghost as a particle
+moving as its source: ``sph_server.base.neighbours.pair_closing_bound``); before it,
 a real particle that drifted across a plane is reflected back (its ghost and it swap roles,
 which changes nothing in the symmetric body).
 """

@@ -66,8 +66,8 @@ from sph_server.solver.arrays import _EMPTY1, _EMPTY2, _EMPTY3, ArraysMixin, _wi
 from sph_server.solver.integrator import SERIAL_BELOW_ROWS, SolverError, serial_below
 from sph_server.solver.step import StepMixin
 from sph_server.base.kernels import SUPPORT_FACTOR, kernel_code, kernel_sigma, kernel_w
-from sph_server.base.neighbours import build_cell_list, cell_order
-from sph_server.base.symmetry import ghosts_for_scene
+from sph_server.base.neighbours import build_cell_list, cell_order, isolated_reach
+from sph_server.base.symmetry import full_body_images, ghosts_for_scene
 from sph_server.base.scene_particles import particles_from_scene, scene_materials
 from sph_server.solver.simulation_state import restore_simulation, simulation_state
 from sph_server.solver.step_stats import SimulationStats  # noqa: F401  (re-exported)
@@ -136,6 +136,12 @@ class Simulation(ArraysMixin, StepMixin):
         self.nbr_idx = None
         self._nbr_buffer = None
         self._disp_bound = math.inf
+        #: ``[solver] neighbour_check``: "fastest" or "pairs" (:meth:`_list_expires`)
+        self.neighbour_check = sv.neighbour_check
+        self._x_ref = None  # "pairs": real positions at the build (n, dim), or None
+        self._ref_far = self._ref_mult = None  # the build's far (n,), ghost multiplicity (n,)
+        self._ref_offset = 0.0  # m, added to every displacement (a reference not at the build)
+        self._ref_d = None  # scratch (n,) of the check
         self._n_alloc = -1
         self._rates_valid = False
         self._wall_rows = None  # boundary rows with liquid in their neighbour list
@@ -361,9 +367,48 @@ class Simulation(ArraysMixin, StepMixin):
             self._nbr_buffer = np.empty(int(self.nbr_idx.shape[0] * 1.2) + 16, dtype=np.int32)
             self.nbr_start, self.nbr_idx = build_cell_list(p.x, radius, self._nbr_buffer, rows)
         self._disp_bound = 0.0
+        if self.neighbour_check == "pairs":
+            self._set_reference()
+        else:
+            self._x_ref = None
         self.stats.neighbour_builds += 1
         self._update_masks()
         self._geometry_valid = False  # conduction geometry: every row on the new list
+
+    def _ghost_multiplicity(self, n):
+        """(n,) int64: 1 + the symmetry ghosts of each real row."""
+        mult = np.ones(n, dtype=np.int64)
+        if self.ghosts is not None and self.ghosts.n_ghost:
+            mult += np.bincount(self.ghosts.src, minlength=n)[:n]
+        return mult
+
+    def _set_reference(self):
+        """After a build (``neighbour_check = "pairs"``): the real positions, the ghost
+        multiplicity and, for the rows the build left empty, their gap ``D_i - 2h`` to the
+        nearest particle of the full body (``sph_server.base.neighbours.isolated_reach``)."""
+        real = self._real
+        n = real.n
+        self._x_ref = np.array(real.x[:n])
+        self._ref_mult = self._ghost_multiplicity(n)
+        self._ref_far = np.full(n, -1.0)
+        empty = np.flatnonzero(self.nbr_start[1:n + 1] == self.nbr_start[:n])
+        if empty.size:
+            x_full = (self._x_ref if self.ghosts is None
+                      else full_body_images(self._x_ref, self.ghosts.axes))
+            isolated_reach(x_full, empty.astype(np.int64), n, self.support, self._ref_far)
+        self._ref_offset = 0.0
+
+    def _reference_from_bound(self):
+        """A reference for ``"pairs"`` where the build's positions are not known (a resume
+        from a checkpoint written with ``"fastest"``, or the check switched between builds):
+        the positions now, every displacement raised by the fastest-particle bound since the
+        build (``_disp_bound``), no row held to its own gap."""
+        real = self._real
+        n = real.n
+        self._x_ref = np.array(real.x[:n])
+        self._ref_mult = self._ghost_multiplicity(n)
+        self._ref_far = np.full(n, -1.0)
+        self._ref_offset = self._disp_bound
 
     # ------------------------------------------------------------------ rates
     def _thermal(self, h):

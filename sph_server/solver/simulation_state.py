@@ -26,6 +26,11 @@ def simulation_state(sim) -> dict:
         "scalars": np.array([sim.t, sim.dt, sim._disp_bound]),
         "heat_source_on": np.array(sim.heat_source_on),
     })
+    if sim.neighbour_check == "pairs" and sim._x_ref is not None:
+        # the build's positions, for the same builds after a resume (only with "pairs": a
+        # "fastest" checkpoint keeps its format)
+        st.update({"nbr_x_ref": sim._x_ref.copy(), "nbr_ref_far": sim._ref_far.copy(),
+                   "nbr_ref_offset": np.array(sim._ref_offset)})
     if sim.elastic:
         st.update({"solid_S": sim.S.copy(), "rate_dS": sim.dS.copy(),
                    "solid_rho_free": sim.rho_free.copy(),
@@ -79,6 +84,11 @@ def restore_simulation(cls, scene, state: dict, stats: dict | None = None):
     sim._wall_rows = None
     sim.t, sim.dt, sim._disp_bound = (float(v) for v in state["scalars"])
     sim.heat_source_on = bool(state["heat_source_on"])
+    if "nbr_x_ref" in state and state["nbr_x_ref"].shape[0] == particles.n:
+        sim._x_ref = np.array(state["nbr_x_ref"], dtype=np.float64)
+        sim._ref_far = np.array(state["nbr_ref_far"], dtype=np.float64)
+        sim._ref_offset = float(state["nbr_ref_offset"])
+        sim._ref_mult = sim._ghost_multiplicity(particles.n)
     sim._rates_valid = True
     if sim.multirate and "rate_a_solid" in state:
         sim.a_fast[:] = state["rate_a_solid"]

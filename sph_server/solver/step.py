@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from sph_server.base.neighbours import pair_closing_bound
 from sph_server.solid.elastic_solid import solid_kick, solid_substep_correct, solid_substep_predict
 from sph_server.solver.arrays import _EMPTY1, _with_ghost_rows
 from sph_server.solver.integrator import (SolverError, correct, correct_stress, first_nonfinite,
@@ -82,6 +83,31 @@ class StepMixin:
         vmax, amax = max_speed_accel(self.particles.v, self.a, self.moving)
         return dt * (vmax + 0.5 * dt * amax)
 
+    def _list_expires(self, dt):
+        """Whether the neighbour list (radius 2h + skin) may miss a pair within 2h after a
+        step of dt (0: at the positions now), by ``[solver] neighbour_check``:
+
+        * ``"fastest"``: the fastest-particle bound summed over the steps since the build,
+          ``_disp_bound + dt (|v|max + dt/2 |a|max)``, above half the skin;
+        * ``"pairs"``: the two largest displacements since the build, each particle's own
+          (``sph_server.base.neighbours.pair_closing_bound``; a particle whose row was
+          empty at the build counts only once it has flown across its own gap), above the
+          skin together.
+
+        Both bound every pair's approach by the skin; "fastest" takes every particle to be
+        where the fastest could be, "pairs" only the two that moved most."""
+        if self.neighbour_check == "fastest":
+            return self._disp_bound + self._motion_bound(dt) > SKIN_STEP_FRACTION * self.skin
+        n = self._real.n
+        if self._x_ref is None or self._x_ref.shape[0] != n:
+            self._reference_from_bound()
+        p = self.particles
+        if self._ref_d is None or self._ref_d.shape[0] != n:
+            self._ref_d = np.empty(n)
+        return pair_closing_bound(p.x, self._x_ref, p.v, self.a, self.moving, dt,
+                                  self._ref_mult, self._ref_far, self._ref_offset,
+                                  self._ref_d) > self.skin
+
     @_with_ghost_rows
     def step(self, t_limit: float = math.inf) -> float:
         """Advance one step (not beyond ``t_limit``); returns the dt taken (s).
@@ -116,7 +142,7 @@ class StepMixin:
         if dt < self.scene.solver.dt_min and governing != "schedule":
             raise SolverError(f"dt = {dt:.3e} s from limit '{governing}' is below "
                               f"solver.dt_min = {self.scene.solver.dt_min:.3e} s")
-        if self._disp_bound + self._motion_bound(dt) > SKIN_STEP_FRACTION * self.skin:
+        if self._list_expires(dt):
             self._rebuild_neighbours()
             self._evaluate(self.a, self.drho, self.dh, self.dS)  # same state, new order
         p = self.particles
@@ -151,8 +177,9 @@ class StepMixin:
                 if self.elastic:
                     correct_stress(self.S, self.S0, self.dS, self.dS_new, self.solid, dt)
             bad = self._first_bad_field()
-            past_skin = (mr and bad is None
-                         and self._disp_bound + bound > SKIN_STEP_FRACTION * self.skin)
+            past_skin = mr and bad is None and (
+                self._disp_bound + bound > SKIN_STEP_FRACTION * self.skin
+                if self.neighbour_check == "fastest" else self._list_expires(0.0))
             if bad is None and not past_skin:
                 break
             if not past_skin:
