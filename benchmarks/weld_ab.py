@@ -17,7 +17,10 @@ Switches:
 * ``whole_lists`` — ``Conduction.whole_lists``: after a build, a row whose whole list is its
   old row's, renumbered, with none of its particles changed, is found carried without the
   walk over its entries within 2h (True), or every row walked (False, before);
-* ``after_build`` — both.
+* ``after_build`` — both;
+* ``neighbour_check`` — ``Simulation.neighbour_check`` (``[solver] neighbour_check``):
+  ``"fastest"`` (old) or ``"pairs"`` (new), when the list is rebuilt. Not a bit-for-bit
+  change: the builds come at other steps (``bit_for_bit`` then says how the states differ).
 
 ``carried_at_builds``: ``Conduction.carried`` (planes, normalisations and pair lists carried
 across the last build of a block, of n rows) after every block with a build.
@@ -65,12 +68,18 @@ SWITCHES = {"norm_in_pairs": ("norm_in_pairs",), "whole_lists": ("whole_lists",)
 
 
 def _switch(name):
-    """(setter(value), old value, new value) of a switch."""
+    """(setter(value, sim), old value, new value) of a switch."""
+    if name == "neighbour_check":
+        def set_check(value, sim):
+            sim.neighbour_check = value
+
+        return set_check, "fastest", "pairs"
     if name not in SWITCHES:
-        raise SystemExit(f"--switch {name!r}: known switches are {sorted(SWITCHES)}")
+        raise SystemExit(f"--switch {name!r}: known switches are "
+                         f"{sorted(SWITCHES) + ['neighbour_check']}")
     from sph_server.terms.conduction import Conduction
 
-    def set_(value):
+    def set_(value, sim):
         for attr in SWITCHES[name]:
             setattr(Conduction, attr, value)
 
@@ -83,6 +92,21 @@ def _same(a, b) -> bool:
         a, b = np.ascontiguousarray(a), np.ascontiguousarray(b)
         return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
     return a == b
+
+
+def _state_summary(sim) -> dict:
+    """A few physical numbers of the state (where two runs' builds differ, their arrays are
+    in other orders): particles, liquid ones, the enthalpy held sum m h (J), the lowest
+    liquid particle (m) and the fastest speed (m/s)."""
+    from sph_server.base.particles import PHASE_LIQUID
+
+    p = sim._real
+    n = p.n
+    liq = p.phase[:n] == PHASE_LIQUID
+    return {"particles": int(n), "liquid": int(np.count_nonzero(liq)),
+            "enthalpy_J": float(np.sum(p.m[:n] * p.h[:n])),
+            "lowest_liquid_z_m": float(p.x[:n, 2][liq].min()) if liq.any() else None,
+            "max_speed_m_s": float(np.sqrt((p.v[:n] ** 2).sum(axis=1)).max())}
 
 
 def _resumed_window(args, tmp, schedule, prof):
@@ -114,7 +138,7 @@ def _resumed_window(args, tmp, schedule, prof):
     t0_sim, k = sim.t, 0
     while sim.t < args.end * (1 - 1e-12):
         value = schedule(k)
-        set_(value)
+        set_(value, sim)
         t_next = min(sim.t + args.block, args.end)
         s0, b0, e0, n0 = sim.stats.steps, sim.stats.neighbour_builds, count["n"], sim.particles.n
         w0, c0 = time.perf_counter(), time.process_time()
@@ -135,7 +159,7 @@ def _resumed_window(args, tmp, schedule, prof):
         if cond is not None and sim.stats.neighbour_builds != b0:
             carried.append(list(cond.carried))
         k += 1
-    set_(new)
+    set_(new, sim)
     return tot, carried, sim, t0_sim
 
 
@@ -165,10 +189,14 @@ def main(argv=None) -> int:
         if args.sequential:
             tot_old, _, sim_old, t0 = _resumed_window(args, tmp / "old", lambda k: old, prof)
             state_old = {k: v.copy() for k, v in sim_old.state().items()}
+            res["state_old"] = _state_summary(sim_old)
             del sim_old
             tot_new, carried, sim, _ = _resumed_window(args, tmp / "new", lambda k: new, prof)
             state_new = sim.state()
-            differ = [k for k in state_old if not _same(state_old[k], state_new[k])]
+            res["state_new"] = _state_summary(sim)
+            differ = [k for k in set(state_old) | set(state_new)
+                      if k not in state_old or k not in state_new
+                      or not _same(state_old[k], state_new[k])]
             res["bit_for_bit"] = not differ
             res["arrays_that_differ"] = differ
             tot = {old: tot_old[old], new: tot_new[new]}

@@ -43,6 +43,7 @@ import cProfile
 import json
 import os
 import pstats
+import re
 import shutil
 import sys
 import tempfile
@@ -218,6 +219,8 @@ def main(argv=None) -> int:
     ap.add_argument("--norm-pass", action="store_true",
                     help="after a build, the normalisation in a pass of its own (as before "
                          "the pairs' pass took it: Conduction.norm_in_pairs = False)")
+    ap.add_argument("--neighbour-check", choices=("fastest", "pairs"),
+                    help="set [solver] neighbour_check in the scene copy (default: the scene's)")
     args = ap.parse_args(argv)
     import numba
 
@@ -234,6 +237,13 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="keyhole-weldstep-") as tmp:
         tmp = Path(tmp)
         scene_path = _scene_copy(f"{args.scene}@{args.end}", tmp)
+        if args.neighbour_check:
+            text, k = re.subn(r"(?m)^\[solver\]\s*$",
+                              f'[solver]\nneighbour_check = "{args.neighbour_check}"',
+                              scene_path.read_text())
+            if k != 1:
+                raise SystemExit(f"{args.scene}: no single [solver] section to set neighbour_check in")
+            scene_path.write_text(text)
         t0 = time.perf_counter()
         scene, rec = run_weld(scene_path, tmp / "out", args.warm, args.profile, args.resume)
         weld_wall = time.perf_counter() - t0
@@ -248,7 +258,8 @@ def main(argv=None) -> int:
     loop_ps = rec["loop_s"] / rec["particle_steps"]
     n = rec["n_final"]
     res = {
-        "scene": args.scene, "end_s": args.end, "norm_pass": args.norm_pass, "warm_s": args.warm, "threads": threads,
+        "scene": args.scene, "end_s": args.end, "norm_pass": args.norm_pass,
+        "neighbour_check": rec["sim"].neighbour_check, "warm_s": args.warm, "threads": threads,
         "particles": rec["n_state"], "weld_steps": rec["steps"],
         "weld_us_per_particle_step": weld_ps * 1e6,
         "loop_us_per_particle_step": loop_ps * 1e6,

@@ -218,3 +218,31 @@ def test_quarter_weld_steps_keep_every_pair_with_fewer_builds():
         assert missed == 0, check
         builds[check] = sim.stats.neighbour_builds - b0
     assert 0 < builds["pairs"] < builds["fastest"], builds
+
+
+def test_pairs_resume_is_bit_for_bit():
+    """A "pairs" run resumed from its state takes the same builds: the build's positions
+    are in the state (``nbr_x_ref``), so both continue bit for bit."""
+    import dataclasses
+
+    from sph_server.solver.simulation import Simulation
+    from tests.sph.test_rigid_rows import _heated, _scene
+
+    sc = _scene(True)
+    sc = dataclasses.replace(sc, solver=dataclasses.replace(sc.solver, neighbour_check="pairs"))
+    a = Simulation.from_scene(sc)
+    _heated(a)
+    for _ in range(12):
+        a.step()
+    st = a.state()
+    assert "nbr_x_ref" in st
+    b = Simulation.from_state(sc, {k: np.copy(v) for k, v in st.items()}, a.stats.as_dict())
+    b0 = b.stats.neighbour_builds
+    for _ in range(25):
+        a.step()
+        b.step()
+    assert a.stats.neighbour_builds == b.stats.neighbour_builds > b0
+    sa, sb = a.state(), b.state()
+    assert sa.keys() == sb.keys()
+    for key in sa:
+        assert np.array_equal(sa[key], sb[key]), key
