@@ -109,6 +109,52 @@ def _state_summary(sim) -> dict:
             "max_speed_m_s": float(np.sqrt((p.v[:n] ** 2).sum(axis=1)).max())}
 
 
+def _checkpoint_time(run_folder) -> float:
+    """Simulated time (s) of a run folder's checkpoint."""
+    with np.load(Path(run_folder) / "checkpoint.npz") as z:
+        return float(z["scalars"][0])
+
+
+def _record_builds(sim) -> list:
+    """At every build of a displacement check (not the forced ones) record what set it: for
+    ``"pairs"`` the three largest bounds d_i of the check (m), each with the row's distance to
+    the nearest symmetry plane (m), phase, speed (m/s) and its own gap (m, -1: none); for
+    ``"fastest"`` the bound since the build and the step's (m)."""
+    why = []
+    build = sim._rebuild_neighbours
+    expires = sim._list_expires
+    last = {}
+
+    def check(dt):
+        out = expires(dt)
+        if out:
+            last["dt"] = dt
+        return out
+
+    def rebuild():
+        dt = last.pop("dt", None)
+        if dt is not None and sim.nbr_start is not None:
+            rec = {"t": sim.t, "check": sim.neighbour_check, "skin_m": sim.skin}
+            if sim.neighbour_check == "pairs" and sim._ref_d is not None:
+                d = sim._ref_d
+                top = np.argsort(d)[::-1][:3]
+                p = sim._real
+                axes = list(sim._ref_planes)
+                rec["top"] = [{"d_m": float(d[i]),
+                               "plane_m": float(np.abs(p.x[i, axes]).min()) if axes else None,
+                               "phase": int(p.phase[i]), "far": float(sim._ref_far[i]),
+                               "speed": float(np.linalg.norm(p.v[i]))} for i in top]
+            else:
+                rec["bound_m"] = sim._disp_bound
+                rec["step_bound_m"] = sim._motion_bound(dt)
+            why.append(rec)
+        return build()
+
+    sim._list_expires = check
+    sim._rebuild_neighbours = rebuild
+    return why
+
+
 def _resumed_window(args, tmp, schedule, prof):
     """Resume the run in a fresh copy and advance it to ``args.end`` in blocks, the switch
     set to ``schedule(k)`` for block k; returns (per-value totals, carried, sim)."""
@@ -133,6 +179,7 @@ def _resumed_window(args, tmp, schedule, prof):
     count = count_evaluations(sim)
     tot = {v: {"cpu_s": 0.0, "wall_s": 0.0, "particle_steps": 0.0, "steps": 0, "builds": 0,
                "evaluations": 0, "blocks": 0} for v in (old, new)}
+    why = _record_builds(sim) if getattr(args, "why", False) else None
     cond = sim.term("conduction")
     carried = []  # (planes, normalisations, pair lists carried, rows) after each block
     t0_sim, k = sim.t, 0
@@ -160,6 +207,8 @@ def _resumed_window(args, tmp, schedule, prof):
             carried.append(list(cond.carried))
         k += 1
     set_(new, sim)
+    if why is not None:
+        tot["builds_why"] = why
     return tot, carried, sim, t0_sim
 
 
@@ -179,6 +228,11 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="write the numbers here")
     ap.add_argument("--profile", action="store_true",
                     help="cProfile (CPU time) of the blocks, both values together")
+    ap.add_argument("--warm", action="store_true",
+                    help="first advance one block from the checkpoint with the old value, not "
+                         "counted (the process's first window loads every cached kernel)")
+    ap.add_argument("--why", action="store_true",
+                    help="record what set each build (builds_why; see _record_builds)")
     args = ap.parse_args(argv)
     _, old, new = _switch(args.switch)
     prof = cProfile.Profile(time.process_time) if args.profile else None
@@ -186,6 +240,14 @@ def main(argv=None) -> int:
            "mode": "sequential" if args.sequential else "alternating"}
     with tempfile.TemporaryDirectory(prefix="keyhole-weldab-") as tmp:
         tmp = Path(tmp)
+        if args.warm:
+            import copy
+
+            warm = copy.copy(args)
+            warm.end = _checkpoint_time(args.resume) + args.block
+            warm.why = False
+            _resumed_window(warm, tmp / "warm", lambda k: old, None)
+            res["warm_block_s"] = args.block
         if args.sequential:
             tot_old, _, sim_old, t0 = _resumed_window(args, tmp / "old", lambda k: old, prof)
             state_old = {k: v.copy() for k, v in sim_old.state().items()}
@@ -200,12 +262,17 @@ def main(argv=None) -> int:
             res["bit_for_bit"] = not differ
             res["arrays_that_differ"] = differ
             tot = {old: tot_old[old], new: tot_new[new]}
+            tot_why = {"builds_why": {old: tot_old.get("builds_why"), new: tot_new.get("builds_why")}}
         else:
+            tot_why = {}
             tot, carried, sim, t0 = _resumed_window(
                 args, tmp / "ab", (lambda k: new) if args.only_new else
                 (lambda k: old if k % 2 == 0 else new), prof)
     res.update({"t_start_s": t0, "particles": sim.particles.n,
                 "load_avg_1min": os.getloadavg()[0], "carried_at_builds": carried})
+    for key in ("builds_why",):
+        if key in tot_why:
+            res[key] = tot_why[key]
     for v in (old, new):
         r = tot[v]
         ps = max(r["particle_steps"], 1.0)

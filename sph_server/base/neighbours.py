@@ -320,7 +320,7 @@ def brute_force_neighbours(x, radius):
 
 # ---------------------------------------------------------------------- the list's validity
 @njit(cache=True)
-def pair_closing_bound(x, x_ref, v, a, moving, dt, mult, far, offset, out_d):
+def pair_closing_bound(x, x_ref, v, a, moving, dt, planes, support, radius, far, offset, out_d):
     """The Verlet criterion on each particle's own displacement since the build.
 
     A list built with radius ``R = 2h + skin`` at positions ``x_ref`` holds every pair that
@@ -330,15 +330,20 @@ def pair_closing_bound(x, x_ref, v, a, moving, dt, mult, far, offset, out_d):
     at most the skin (Allen & Tildesley, *Computer Simulation of Liquids*, 2nd ed. 2017,
     sect. 5.3.3; LAMMPS ``neigh_modify check yes`` builds when any particle moved more than
     half the skin, the same bound with ``d_2 = d_1``).  For a step of ``dt`` still to come
-    each ``d_i`` is bounded by ``|x_i - x_ref,i| + dt (|v_i| + dt/2 |a_i|)`` on moving rows
-    (the predictor ``x += dt v + dt^2/2 a`` moves a particle by at most that for every
-    dt' <= dt, so a halved retry stays inside the bound); ``dt = 0`` gives the displacement
-    now.  ``offset`` (m) is added to every ``d_i``: a bound on what the reference is known
-    to lack (a resume from a checkpoint without ``x_ref``: the fastest-particle bound).
+    each ``d_i`` is bounded by ``|x_i - x_ref,i| + s_i``, ``s_i = dt (|v_i| + dt/2 |a_i|)``
+    on moving rows (the predictor ``x += dt v + dt^2/2 a`` moves a particle by at most that
+    for every dt' <= dt, so a halved retry stays inside the bound); ``dt = 0`` gives the
+    displacement now.  ``offset`` (m) is added to every ``d_i``: a bound on what the
+    reference is known to lack (a resume from a checkpoint without ``x_ref``: the
+    fastest-particle bound).
 
-    Symmetry ghosts (``sph_server.base.symmetry``) move as their source, by the same
-    distance: row i counts ``mult[i] = 1 +`` (its ghosts) times among the displacements,
-    so a particle and its own mirror image (closing in by ``2 d_i``) are two entries.
+    Symmetry planes (``sph_server.base.symmetry``): an image of particle j moves as j, by
+    d_j, so a pair of i with an image of another particle is bounded as (i, j).  A pair of i
+    with its *own* image across the planes of a subset S is at distance ``2 rho_S,i``,
+    ``rho_S,i = |x_i|`` over the axes of S; it is in the list if ``2 rho_S < R`` at the build
+    (``2 (rho_S,ref + offset) < R`` is what is sure) and otherwise must keep ``2 (rho_S,i -
+    s_i) >= 2h``, which is checked as such (the mirror distance is known exactly, not
+    bounded by ``2 d_i``).
 
     A particle whose row was empty at the build (``far[i] >= 0``: no particle of the full
     mirrored body within R) comes within 2h of no particle j while ``d_i + max_j d_j <=
@@ -355,37 +360,56 @@ def pair_closing_bound(x, x_ref, v, a, moving, dt, mult, far, offset, out_d):
     x_ref : (n, dim) float64, m — positions at the build.
     moving : (>= n,) int8 — rows the predictor moves.
     dt : float, s — the step to come (0: none).
-    mult : (n,) int64 — 1 + the ghosts of each row.
+    planes : (k,) int64 — axes of the symmetry planes (k = 0, 1 or 2).
+    support, radius : float, m — 2h and the list's radius R.
     far : (n,) float64, m — ``D_i - 2h`` for rows empty at the build, -1 for the others.
     offset : float, m.
     out_d : (n,) float64 — scratch, written with each row's bound d_i.
 
     Returns
     -------
-    d_1 + d_2 : float, m — the two largest d_i (with multiplicity) of the rows not held to
-    their own gap. The list holds for the step while it is <= skin.
+    d_1 + d_2 : float, m — the two largest d_i of the rows not held to their own gap, or
+    +inf where a particle may come within 2h of an own image not in the list. The list
+    holds for the step while it is <= skin.
     """
     n, dim = x_ref.shape
+    k = planes.shape[0]
     m_all = 0.0
     n_far = 0
+    own = False
+    half = 0.5 * support
     for i in range(n):
         s = 0.0
         for d in range(dim):
             dd = x[i, d] - x_ref[i, d]
             s += dd * dd
-        di = s ** 0.5 + offset
+        step = 0.0
         if moving[i]:
             sv = 0.0
             sa = 0.0
             for d in range(dim):
                 sv += v[i, d] * v[i, d]
                 sa += a[i, d] * a[i, d]
-            di += dt * (sv ** 0.5 + 0.5 * dt * sa ** 0.5)
+            step = dt * (sv ** 0.5 + 0.5 * dt * sa ** 0.5)
+        di = s ** 0.5 + offset + step
         out_d[i] = di
         if di > m_all:
             m_all = di
         if far[i] >= 0.0:
             n_far += 1
+        # own images: across each plane, and across both (the corner image)
+        for sub in range(1, 1 << k):
+            r2 = 0.0
+            r2_ref = 0.0
+            for b in range(k):
+                if sub & (1 << b):
+                    ax = planes[b]
+                    r2 += x[i, ax] * x[i, ax]
+                    r2_ref += x_ref[i, ax] * x_ref[i, ax]
+            if 2.0 * (r2_ref ** 0.5 + offset) >= radius and r2 ** 0.5 - step < half:
+                own = True
+    if own:
+        return np.inf
     m1 = 0.0
     m2 = 0.0
     for i in range(n):
@@ -393,7 +417,7 @@ def pair_closing_bound(x, x_ref, v, a, moving, dt, mult, far, offset, out_d):
         if n_far and far[i] >= 0.0 and di + m_all <= far[i]:
             continue
         if di > m1:
-            m2 = di if mult[i] > 1 else m1
+            m2 = m1
             m1 = di
         elif di > m2:
             m2 = di

@@ -139,7 +139,10 @@ class Simulation(ArraysMixin, StepMixin):
         #: ``[solver] neighbour_check``: "fastest" or "pairs" (:meth:`_list_expires`)
         self.neighbour_check = sv.neighbour_check
         self._x_ref = None  # "pairs": real positions at the build (n, dim), or None
-        self._ref_far = self._ref_mult = None  # the build's far (n,), ghost multiplicity (n,)
+        self._ref_far = None  # the build's gap of the rows it left empty (n,), m
+        #: axes of the symmetry planes (int64), for the own-image pairs of the check
+        self._ref_planes = np.array(self.ghosts.axes if self.ghosts is not None else (),
+                                    dtype=np.int64)
         self._ref_offset = 0.0  # m, added to every displacement (a reference not at the build)
         self._ref_d = None  # scratch (n,) of the check
         self._n_alloc = -1
@@ -375,21 +378,13 @@ class Simulation(ArraysMixin, StepMixin):
         self._update_masks()
         self._geometry_valid = False  # conduction geometry: every row on the new list
 
-    def _ghost_multiplicity(self, n):
-        """(n,) int64: 1 + the symmetry ghosts of each real row."""
-        mult = np.ones(n, dtype=np.int64)
-        if self.ghosts is not None and self.ghosts.n_ghost:
-            mult += np.bincount(self.ghosts.src, minlength=n)[:n]
-        return mult
-
     def _set_reference(self):
-        """After a build (``neighbour_check = "pairs"``): the real positions, the ghost
-        multiplicity and, for the rows the build left empty, their gap ``D_i - 2h`` to the
-        nearest particle of the full body (``sph_server.base.neighbours.isolated_reach``)."""
+        """After a build (``neighbour_check = "pairs"``): the real positions and, for the rows
+        the build left empty, their gap ``D_i - 2h`` to the nearest particle of the full
+        body (``sph_server.base.neighbours.isolated_reach``)."""
         real = self._real
         n = real.n
         self._x_ref = np.array(real.x[:n])
-        self._ref_mult = self._ghost_multiplicity(n)
         self._ref_far = np.full(n, -1.0)
         empty = np.flatnonzero(self.nbr_start[1:n + 1] == self.nbr_start[:n])
         if empty.size:
@@ -406,7 +401,6 @@ class Simulation(ArraysMixin, StepMixin):
         real = self._real
         n = real.n
         self._x_ref = np.array(real.x[:n])
-        self._ref_mult = self._ghost_multiplicity(n)
         self._ref_far = np.full(n, -1.0)
         self._ref_offset = self._disp_bound
 

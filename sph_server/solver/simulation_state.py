@@ -88,7 +88,6 @@ def restore_simulation(cls, scene, state: dict, stats: dict | None = None):
         sim._x_ref = np.array(state["nbr_x_ref"], dtype=np.float64)
         sim._ref_far = np.array(state["nbr_ref_far"], dtype=np.float64)
         sim._ref_offset = float(state["nbr_ref_offset"])
-        sim._ref_mult = sim._ghost_multiplicity(particles.n)
     sim._rates_valid = True
     if sim.multirate and "rate_a_solid" in state:
         sim.a_fast[:] = state["rate_a_solid"]

@@ -105,8 +105,8 @@ class StepMixin:
         if self._ref_d is None or self._ref_d.shape[0] != n:
             self._ref_d = np.empty(n)
         return pair_closing_bound(p.x, self._x_ref, p.v, self.a, self.moving, dt,
-                                  self._ref_mult, self._ref_far, self._ref_offset,
-                                  self._ref_d) > self.skin
+                                  self._ref_planes, self.support, self.support + self.skin,
+                                  self._ref_far, self._ref_offset, self._ref_d) > self.skin
 
     @_with_ghost_rows
     def step(self, t_limit: float = math.inf) -> float:

@@ -8,8 +8,8 @@ velocities and accelerations, build the list (radius R = 2h + skin, ghosts as
 ``sph_server.base.symmetry.SymmetryGhosts.build`` makes them) whenever the criterion says so,
 and after every step compare the list with a brute-force search of the full mirrored body.
 The same loops with a criterion loosened on purpose — the skin taken 1.5 times, a particle's
-mirror image not counted as a second particle, spatter rows left out of the bound — must miss
-pairs: the tests can fail."""
+pairs with its own mirror images left unchecked, spatter rows left out of the bound — must
+miss pairs: the tests can fail."""
 
 import numpy as np
 import pytest
@@ -39,7 +39,7 @@ def _ghosts(x):
 class _List:
     """A list built at x with ghosts, the reference of the criterion, and the check."""
 
-    def __init__(self, x, v, a, far_rule="gap", count_images=True):
+    def __init__(self, x, v, a, far_rule="gap", own_images=True):
         for ax in AXES:  # fold back what crossed a plane (symmetry.fold_back)
             neg = x[:, ax] < 0.0
             x[neg, ax] *= -1.0
@@ -52,9 +52,8 @@ class _List:
         xa = np.concatenate([x, signs[self.img] * x[self.src]])
         self.start, self.idx = build_cell_list(xa, R, n_rows=n)
         self.x_ref = x.copy()
-        self.mult = np.ones(n, dtype=np.int64)
-        if count_images:
-            self.mult += np.bincount(self.src, minlength=n)
+        # wrong on purpose without: a particle's pairs with its own images left unchecked
+        self.planes = np.array(AXES if own_images else (), dtype=np.int64)
         self.far = np.full(n, -1.0)
         empty = np.flatnonzero(self.start[1:n + 1] == self.start[:n])
         if far_rule == "gap" and empty.size:
@@ -69,8 +68,8 @@ class _List:
         step = dt * (vmax + 0.5 * dt * amax)
         if criterion == "fastest":
             return self.bound + step > 0.5 * SKIN
-        s = pair_closing_bound(x, self.x_ref, v, a, moving, dt, self.mult, self.far, 0.0,
-                               np.empty(self.n))
+        s = pair_closing_bound(x, self.x_ref, v, a, moving, dt, self.planes, H2, R, self.far,
+                               0.0, np.empty(self.n))
         return s > loose * SKIN
 
     def missing(self, x):
@@ -141,10 +140,11 @@ def test_pairs_criterion_keeps_every_pair_and_builds_less():
     assert _run(x, v, a, moving, 120, loose=1.5)[1] > 0
 
 
-def test_a_particle_and_its_own_mirror_image_are_two():
+def test_a_particle_closing_in_on_its_own_mirror_image():
     """A particle at x = 1.7 dx (its image 3.4 dx away, outside R = 3.25 dx) runs at the
-    plane x = 0: it closes in on its image at twice its speed. Counted once (as if its
-    image were a resting particle) the criterion lets it close in by 2 skin."""
+    plane x = 0: it closes in on its image at twice its speed. Taken as a pair of two
+    particles (its image as a resting one) the criterion lets it close in by 2 skin; the
+    own-image check must catch it."""
     x, v, a, moving = _block()
     x = np.concatenate([x + [4.0, 0.0, 0.0], [[1.7, 3.0, 3.0]]])  # the block 2.8 dx away
     v = np.concatenate([v, [[-0.05, 0.0, 0.0]]])
@@ -152,7 +152,7 @@ def test_a_particle_and_its_own_mirror_image_are_two():
     moving = np.concatenate([moving, [1]]).astype(np.int8)
     builds, missed = _run(x, v, a, moving, 60)
     assert missed == 0 and builds > 1
-    assert _run(x, v, a, moving, 60, count_images=False)[1] > 0
+    assert _run(x, v, a, moving, 60, own_images=False)[1] > 0
 
 
 def test_spatter_with_an_empty_row_is_held_to_its_gap():
