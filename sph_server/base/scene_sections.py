@@ -181,9 +181,10 @@ class SolverConfig:
         (``sph_server.solver.step.StepMixin._list_expires``): ``"fastest"`` (default) when the
         sum over the steps since the build of the fastest particle's displacement bound
         ``dt (|v|max + dt/2 |a|max)`` would pass half the skin; ``"pairs"`` when the two
-        largest displacements of single particles since the build (their own positions,
-        symmetry ghosts counted, spatter with an empty row held to its own gap) could sum
-        to more than the skin (the Verlet criterion,
+        largest displacements of single particles since the build (their own positions;
+        a particle's pairs with its own mirror images checked by their distance, spatter
+        with an empty row held to its own gap) could sum to more than the skin (the Verlet
+        criterion,
         ``sph_server.base.neighbours.pair_closing_bound``): fewer builds, the same pairs
         within 2h; results move by the builds' other timing (summation order, and the
         heat sources re-deposited at builds with ``source_follow = "beam"``).

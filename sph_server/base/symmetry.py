@@ -31,8 +31,9 @@ neighbourhood; the pair sums differ from a full-body run only in the order of su
 
 The ghost set is rebuilt at every neighbour rebuild (Verlet: a real particle that comes within
 2h of a plane before the next rebuild was within ``2h + skin/2`` at the rebuild, or within
-``2h + skin`` with ``neighbour_check = "pairs"``, whose bound counts a ghost as a particle
-moving as its source: ``sph_server.base.neighbours.pair_closing_bound``); before it,
+``2h + skin`` with ``neighbour_check = "pairs"``, whose bound takes an image to move as its
+source and checks a particle's pairs with its own images by their exact distance:
+``sph_server.base.neighbours.pair_closing_bound``); before it,
 a real particle that drifted across a plane is reflected back (its ghost and it swap roles,
 which changes nothing in the symmetric body).
 """
