@@ -221,6 +221,10 @@ def main(argv=None) -> int:
                          "the pairs' pass took it: Conduction.norm_in_pairs = False)")
     ap.add_argument("--neighbour-check", choices=("fastest", "pairs"),
                     help="set [solver] neighbour_check in the scene copy (default: the scene's)")
+    ap.add_argument("--surface-radius", type=float,
+                    help="sph_server.run.surface.BeamSurface.list_radius: the surface queries "
+                         "that walk the neighbour list take only pairs within this factor of 2h "
+                         "(default: every list entry)")
     args = ap.parse_args(argv)
     import numba
 
@@ -230,6 +234,10 @@ def main(argv=None) -> int:
         import sph_server.run.loop as run_loop
 
         run_loop.choose_threads = lambda n, own=0.0: numba.set_num_threads(args.threads)
+    if args.surface_radius is not None:
+        from sph_server.run.surface import BeamSurface
+
+        BeamSurface.list_radius = args.surface_radius
     if args.norm_pass:
         from sph_server.terms.conduction import Conduction
 
@@ -259,7 +267,7 @@ def main(argv=None) -> int:
     n = rec["n_final"]
     res = {
         "scene": args.scene, "end_s": args.end, "norm_pass": args.norm_pass,
-        "neighbour_check": rec["sim"].neighbour_check, "warm_s": args.warm, "threads": threads,
+        "neighbour_check": rec["sim"].neighbour_check, "surface_radius": args.surface_radius, "warm_s": args.warm, "threads": threads,
         "particles": rec["n_state"], "weld_steps": rec["steps"],
         "weld_us_per_particle_step": weld_ps * 1e6,
         "loop_us_per_particle_step": loop_ps * 1e6,

@@ -26,9 +26,11 @@ from sph_server.surface.surface_reconstruction import reconstruct_delaunay, reco
 
 
 @njit(cache=True)
-def visible_from_above(x, idx, nbr_start, nbr_idx, r_xy, dz, out):
+def visible_from_above(x, idx, nbr_start, nbr_idx, r_xy, dz, out, r2_max=np.inf):
     """out[k] = no neighbour of particle idx[k] lies within r_xy horizontally and more than dz
-    above it (x : (n, dim) m, vertical = last axis; CSR neighbour list)."""
+    above it (x : (n, dim) m, vertical = last axis; CSR neighbour list). ``r2_max`` (m^2):
+    only neighbours closer than sqrt(r2_max) now count (inf: every entry of the list, which
+    reaches 2h + skin at its build and then ages with the particles' motion)."""
     dim = x.shape[1]
     r2 = r_xy * r_xy
     for k in range(idx.shape[0]):
@@ -38,6 +40,13 @@ def visible_from_above(x, idx, nbr_start, nbr_idx, r_xy, dz, out):
             j = nbr_idx[q]
             if x[j, dim - 1] - x[i, dim - 1] <= dz:
                 continue
+            if r2_max < np.inf:
+                f2 = 0.0
+                for d in range(dim):
+                    dd = x[j, d] - x[i, d]
+                    f2 += dd * dd
+                if f2 >= r2_max:
+                    continue
             h2 = 0.0
             for d in range(dim - 1):
                 dd = x[j, d] - x[i, d]
@@ -56,6 +65,13 @@ class BeamSurface:
     sim : Simulation;  path : sph_server.run.beam.BeamPath;  cfg : CouplingConfig;
     heating : sph_server.terms.laser_heating.LaserHeating (its mirror images of the body).
     """
+
+    #: None: the surface queries that walk the neighbour list (:func:`visible_from_above`,
+    #: :meth:`attached`) take every entry of it, as far as it reaches since its build (2h +
+    #: skin then, moved since: the result depends on when it was built); a factor f <= 1:
+    #: only pairs closer than f 2h at the current positions (every such pair is in the list,
+    #: so the result does not depend on the builds). A switch for measuring; not a scene key.
+    list_radius = None
 
     def __init__(self, sim, path, cfg, heating):
         self.sim, self.path, self.cfg, self.heating = sim, path, cfg, heating
@@ -100,7 +116,9 @@ class BeamSurface:
             # above it (a melt particle caught in a gap of the solid lattice, which the cone test
             # calls surface) cannot be seen from above and would make a spike down to it
             keep = np.zeros(idx.size, dtype=np.bool_)
-            visible_from_above(pa.x, idx, sim.nbr_start, sim.nbr_idx, 0.75 * sim.dx, 0.5 * sim.dx, keep)
+            r2_max = np.inf if self.list_radius is None else (self.list_radius * sim.support) ** 2
+            visible_from_above(pa.x, idx, sim.nbr_start, sim.nbr_idx, 0.75 * sim.dx, 0.5 * sim.dx,
+                               keep, r2_max)
             idx = idx[keep]
             if idx.size < 3:
                 return np.zeros((0, 3, 3)), np.zeros(0), int(idx.size)
@@ -130,8 +148,18 @@ class BeamSurface:
         sim = self.sim
         n = sim.particles.n
         n_rows = sim.with_ghosts().n  # symmetry ghosts join the simulated part across a plane
-        g = csr_matrix((np.ones(sim.nbr_idx.shape[0], dtype=np.int8), sim.nbr_idx, sim.nbr_start),
-                       shape=(n_rows, n_rows))
+        if self.list_radius is None:
+            g = csr_matrix((np.ones(sim.nbr_idx.shape[0], dtype=np.int8), sim.nbr_idx,
+                            sim.nbr_start), shape=(n_rows, n_rows))
+        else:  # only the pairs within list_radius 2h now
+            from scipy.sparse import coo_matrix
+
+            x = sim.with_ghosts().x
+            rows = np.repeat(np.arange(sim.nbr_start.shape[0] - 1), np.diff(sim.nbr_start))
+            cols = sim.nbr_idx.astype(np.int64)
+            near = ((x[rows] - x[cols]) ** 2).sum(axis=1) < (self.list_radius * sim.support) ** 2
+            g = coo_matrix((np.ones(int(near.sum()), dtype=np.int8), (rows[near], cols[near])),
+                           shape=(n_rows, n_rows)).tocsr()
         n_comp, labels = connected_components(g, directed=False)
         if n_comp == 1:
             return np.ones(n, dtype=np.bool_)
