@@ -186,8 +186,9 @@ class SolverConfig:
         with an empty row held to its own gap) could sum to more than the skin (the Verlet
         criterion,
         ``sph_server.base.neighbours.pair_closing_bound``): fewer builds, the same pairs
-        within 2h; results move by the builds' other timing (summation order, and the
-        heat sources re-deposited at builds with ``source_follow = "beam"``).
+        within 2h; the heat sources (``source_follow = "beam"``) still follow the matter at
+        the old cadence, without a build (``Simulation.source_epoch``); results move by the
+        builds' other timing (summation order).
     max_retries : int — halvings of dt for a non-finite step before giving up. Default 6.
     memory_limit_GB : float, GB — a scene whose estimated memory (particles from the boxes
         and dx, times ``BYTES_PER_PARTICLE`` measured per dimension) exceeds this is refused

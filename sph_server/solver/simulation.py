@@ -145,6 +145,10 @@ class Simulation(ArraysMixin, StepMixin):
                                     dtype=np.int64)
         self._ref_offset = 0.0  # m, added to every displacement (a reference not at the build)
         self._ref_d = None  # scratch (n,) of the check
+        #: "pairs": the fastest-particle bound since the sources' last follow (m) and the
+        #: follows counted (:attr:`source_epoch`)
+        self._follow_bound = 0.0
+        self._follow_ticks = 0
         self._n_alloc = -1
         self._rates_valid = False
         self._wall_rows = None  # boundary rows with liquid in their neighbour list
@@ -377,6 +381,18 @@ class Simulation(ArraysMixin, StepMixin):
         self.stats.neighbour_builds += 1
         self._update_masks()
         self._geometry_valid = False  # conduction geometry: every row on the new list
+
+    @property
+    def source_epoch(self) -> int:
+        """When the laser's heat sources follow the matter (``coupling.source_follow =
+        "beam"``, ``LaserHeating.after_step``: a re-deposit whenever this changed): with
+        ``neighbour_check = "fastest"`` the neighbour builds, as before; with ``"pairs"`` a
+        count that moves on at the old build cadence — when the fastest-particle bound since
+        the last one would pass half the skin (``StepMixin.step``) — so that rarer builds
+        do not make the sources follow less often."""
+        if self.neighbour_check == "fastest":
+            return self.stats.neighbour_builds
+        return self._follow_ticks
 
     def _set_reference(self):
         """After a build (``neighbour_check = "pairs"``): the real positions and, for the rows

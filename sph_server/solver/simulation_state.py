@@ -30,7 +30,8 @@ def simulation_state(sim) -> dict:
         # the build's positions, for the same builds after a resume (only with "pairs": a
         # "fastest" checkpoint keeps its format)
         st.update({"nbr_x_ref": sim._x_ref.copy(), "nbr_ref_far": sim._ref_far.copy(),
-                   "nbr_ref_offset": np.array(sim._ref_offset)})
+                   "nbr_ref_offset": np.array(sim._ref_offset),
+                   "source_follow": np.array([sim._follow_bound, sim._follow_ticks])})
     if sim.elastic:
         st.update({"solid_S": sim.S.copy(), "rate_dS": sim.dS.copy(),
                    "solid_rho_free": sim.rho_free.copy(),
@@ -88,6 +89,9 @@ def restore_simulation(cls, scene, state: dict, stats: dict | None = None):
         sim._x_ref = np.array(state["nbr_x_ref"], dtype=np.float64)
         sim._ref_far = np.array(state["nbr_ref_far"], dtype=np.float64)
         sim._ref_offset = float(state["nbr_ref_offset"])
+    if "source_follow" in state:
+        sim._follow_bound = float(state["source_follow"][0])
+        sim._follow_ticks = int(state["source_follow"][1])
     sim._rates_valid = True
     if sim.multirate and "rate_a_solid" in state:
         sim.a_fast[:] = state["rate_a_solid"]

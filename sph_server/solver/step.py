@@ -125,6 +125,7 @@ class StepMixin:
             # particles were added or deleted: the old list indexes rows that moved
             self._rebuild_neighbours()
             self._rates_valid = False
+            self._follow_bound = 0.0  # as the old bound at such a build (source_epoch)
         if not self._rates_valid:
             self._evaluate(self.a, self.drho, self.dh, self.dS)
             self._rates_valid = True
@@ -145,6 +146,11 @@ class StepMixin:
         if self._list_expires(dt):
             self._rebuild_neighbours()
             self._evaluate(self.a, self.drho, self.dh, self.dS)  # same state, new order
+        if self.neighbour_check == "pairs":
+            # the sources' follow keeps the old build cadence (source_epoch)
+            if self._follow_bound + self._motion_bound(dt) > SKIN_STEP_FRACTION * self.skin:
+                self._follow_ticks += 1
+                self._follow_bound = 0.0
         p = self.particles
         np.copyto(self.x0, p.x)
         np.copyto(self.v_start, p.v)
@@ -221,6 +227,7 @@ class StepMixin:
         if self.has_thermal:
             self._thermal(p.h)
         self._disp_bound += bound
+        self._follow_bound += bound
         self.t = t_limit if governing == "schedule" and attempt == 0 else self.t + dt
         self.dt = dt
         st = self.stats

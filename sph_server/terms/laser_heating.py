@@ -144,29 +144,32 @@ class LaserHeating(HeldHeatSource):
         self.absorbed_W = dep.deposited_W + dep.lost_W + dep.below_threshold_W
         self.sources = (cent, areas, intensity)
         sim.set_heat_source(q)
-        self._builds = sim.stats.neighbour_builds
+        self._builds = sim.source_epoch
         return dep
 
     def start_window(self, sim):
         """A window begins (after :meth:`deposit_sources`): rebuilds count from here."""
-        self._builds = sim.stats.neighbour_builds
+        self._builds = sim.source_epoch
 
     def after_step(self, sim):
         """Hand the window's sources to the particles now in reach (eqs. 8–10 again).
 
         When particles were deleted (evaporated or ejected), so the sources still carry
         Σ I_s A_s instead of losing the deleted particles' share, and — with
-        ``coupling.source_follow = "beam"`` — at every neighbour rebuild (the particles have
-        moved by up to skin/2 since the last one): the sources stay where the ray tracer put
+        ``coupling.source_follow = "beam"`` — whenever ``sim.source_epoch`` moved on (at every
+        neighbour rebuild with ``neighbour_check = "fastest"``; with ``"pairs"`` when the
+        fastest-particle bound since the last one passed half the skin, the old build cadence,
+        whether or not the list is rebuilt: the particles have moved by up to skin/2 since
+        the last one): the sources stay where the ray tracer put
         them and heat the matter that is there now, following the beam to the first matter
         below when the recoil has pushed the old surface away."""
         if self.sources is not None and (sim.particles.n != self._n_stepped or (
-                self.cfg.source_follow == "beam" and sim.stats.neighbour_builds != self._builds)):
+                self.cfg.source_follow == "beam" and sim.source_epoch != self._builds)):
             cent, areas, intensity = self.sources
             q = np.zeros(sim.particles.n)
             self._deposit(sim, cent, areas, intensity, q)
             sim.set_heat_source(q)
-        self._builds = sim.stats.neighbour_builds
+        self._builds = sim.source_epoch
 
 
 term("laser_heating", "none")(lambda scene, sim: None)

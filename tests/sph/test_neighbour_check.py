@@ -196,7 +196,8 @@ def test_quarter_weld_steps_keep_every_pair_with_fewer_builds():
     """Through the Simulation's steps (quarter plate, symmetry ghosts, a molten block thrown
     about at 2 m/s with six particles at 15 m/s): with ``neighbour_check = "pairs"`` every
     pair within 2h of the full mirrored body is in the list after every step, and the list
-    is built less often than with ``"fastest"``."""
+    is built less often than with ``"fastest"``, while the heat sources' follow
+    (``Simulation.source_epoch``) keeps the old cadence."""
     from sph_server.solver.simulation import Simulation
     from tests.sph.test_rigid_rows import _heated, _scene
 
@@ -211,11 +212,19 @@ def test_quarter_weld_steps_keep_every_pair_with_fewer_builds():
         fast = rng.choice(melt, 6, replace=False)
         p.v[fast] = rng.normal(size=(6, 3)) * 15.0
         sim.refresh()
-        b0, missed = sim.stats.neighbour_builds, 0
+        b0, e0, missed = sim.stats.neighbour_builds, sim.source_epoch, 0
         for _ in range(40):
             sim.step()
             missed += _sim_missing(sim)
+            # the heat sources follow at the old cadence: never more than the old bound's
+            # half skin behind (with "fastest" at every build)
+            if check == "pairs":
+                assert sim._follow_bound <= 0.5 * sim.skin
+            else:
+                assert sim.source_epoch == sim.stats.neighbour_builds
         assert missed == 0, check
+        if check == "pairs":
+            assert sim.source_epoch - e0 > sim.stats.neighbour_builds - b0
         builds[check] = sim.stats.neighbour_builds - b0
     assert 0 < builds["pairs"] < builds["fastest"], builds
 
