@@ -17,7 +17,10 @@ Switches:
 * ``whole_lists`` — ``Conduction.whole_lists``: after a build, a row whose whole list is its
   old row's, renumbered, with none of its particles changed, is found carried without the
   walk over its entries within 2h (True), or every row walked (False, before);
-* ``after_build`` — both.
+* ``after_build`` — both;
+* ``neighbour_check`` — ``Simulation.neighbour_check`` (``[solver] neighbour_check``):
+  ``"fastest"`` (old) or ``"pairs"`` (new), when the list is rebuilt. Not a bit-for-bit
+  change: the builds come at other steps (``bit_for_bit`` then says how the states differ).
 
 ``carried_at_builds``: ``Conduction.carried`` (planes, normalisations and pair lists carried
 across the last build of a block, of n rows) after every block with a build.
@@ -65,12 +68,18 @@ SWITCHES = {"norm_in_pairs": ("norm_in_pairs",), "whole_lists": ("whole_lists",)
 
 
 def _switch(name):
-    """(setter(value), old value, new value) of a switch."""
+    """(setter(value, sim), old value, new value) of a switch."""
+    if name == "neighbour_check":
+        def set_check(value, sim):
+            sim.neighbour_check = value
+
+        return set_check, "fastest", "pairs"
     if name not in SWITCHES:
-        raise SystemExit(f"--switch {name!r}: known switches are {sorted(SWITCHES)}")
+        raise SystemExit(f"--switch {name!r}: known switches are "
+                         f"{sorted(SWITCHES) + ['neighbour_check']}")
     from sph_server.terms.conduction import Conduction
 
-    def set_(value):
+    def set_(value, sim):
         for attr in SWITCHES[name]:
             setattr(Conduction, attr, value)
 
@@ -83,6 +92,67 @@ def _same(a, b) -> bool:
         a, b = np.ascontiguousarray(a), np.ascontiguousarray(b)
         return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
     return a == b
+
+
+def _state_summary(sim) -> dict:
+    """A few physical numbers of the state (where two runs' builds differ, their arrays are
+    in other orders): particles, liquid ones, the enthalpy held sum m h (J), the lowest
+    liquid particle (m) and the fastest speed (m/s)."""
+    from sph_server.base.particles import PHASE_LIQUID
+
+    p = sim._real
+    n = p.n
+    liq = p.phase[:n] == PHASE_LIQUID
+    return {"particles": int(n), "liquid": int(np.count_nonzero(liq)),
+            "enthalpy_J": float(np.sum(p.m[:n] * p.h[:n])),
+            "lowest_liquid_z_m": float(p.x[:n, 2][liq].min()) if liq.any() else None,
+            "max_speed_m_s": float(np.sqrt((p.v[:n] ** 2).sum(axis=1)).max())}
+
+
+def _checkpoint_time(run_folder) -> float:
+    """Simulated time (s) of a run folder's checkpoint."""
+    with np.load(Path(run_folder) / "checkpoint.npz") as z:
+        return float(z["scalars"][0])
+
+
+def _record_builds(sim) -> list:
+    """At every build of a displacement check (not the forced ones) record what set it: for
+    ``"pairs"`` the three largest bounds d_i of the check (m), each with the row's distance to
+    the nearest symmetry plane (m), phase, speed (m/s) and its own gap (m, -1: none); for
+    ``"fastest"`` the bound since the build and the step's (m)."""
+    why = []
+    build = sim._rebuild_neighbours
+    expires = sim._list_expires
+    last = {}
+
+    def check(dt):
+        out = expires(dt)
+        if out:
+            last["dt"] = dt
+        return out
+
+    def rebuild():
+        dt = last.pop("dt", None)
+        if dt is not None and sim.nbr_start is not None:
+            rec = {"t": sim.t, "check": sim.neighbour_check, "skin_m": sim.skin}
+            if sim.neighbour_check == "pairs" and sim._ref_d is not None:
+                d = sim._ref_d
+                top = np.argsort(d)[::-1][:3]
+                p = sim._real
+                axes = list(sim._ref_planes)
+                rec["top"] = [{"d_m": float(d[i]),
+                               "plane_m": float(np.abs(p.x[i, axes]).min()) if axes else None,
+                               "phase": int(p.phase[i]), "far": float(sim._ref_far[i]),
+                               "speed": float(np.linalg.norm(p.v[i]))} for i in top]
+            else:
+                rec["bound_m"] = sim._disp_bound
+                rec["step_bound_m"] = sim._motion_bound(dt)
+            why.append(rec)
+        return build()
+
+    sim._list_expires = check
+    sim._rebuild_neighbours = rebuild
+    return why
 
 
 def _resumed_window(args, tmp, schedule, prof):
@@ -109,12 +179,13 @@ def _resumed_window(args, tmp, schedule, prof):
     count = count_evaluations(sim)
     tot = {v: {"cpu_s": 0.0, "wall_s": 0.0, "particle_steps": 0.0, "steps": 0, "builds": 0,
                "evaluations": 0, "blocks": 0} for v in (old, new)}
+    why = _record_builds(sim) if getattr(args, "why", False) else None
     cond = sim.term("conduction")
     carried = []  # (planes, normalisations, pair lists carried, rows) after each block
     t0_sim, k = sim.t, 0
     while sim.t < args.end * (1 - 1e-12):
         value = schedule(k)
-        set_(value)
+        set_(value, sim)
         t_next = min(sim.t + args.block, args.end)
         s0, b0, e0, n0 = sim.stats.steps, sim.stats.neighbour_builds, count["n"], sim.particles.n
         w0, c0 = time.perf_counter(), time.process_time()
@@ -135,7 +206,9 @@ def _resumed_window(args, tmp, schedule, prof):
         if cond is not None and sim.stats.neighbour_builds != b0:
             carried.append(list(cond.carried))
         k += 1
-    set_(new)
+    set_(new, sim)
+    if why is not None:
+        tot["builds_why"] = why
     return tot, carried, sim, t0_sim
 
 
@@ -155,6 +228,11 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="write the numbers here")
     ap.add_argument("--profile", action="store_true",
                     help="cProfile (CPU time) of the blocks, both values together")
+    ap.add_argument("--warm", action="store_true",
+                    help="first advance one block from the checkpoint with the old value, not "
+                         "counted (the process's first window loads every cached kernel)")
+    ap.add_argument("--why", action="store_true",
+                    help="record what set each build (builds_why; see _record_builds)")
     args = ap.parse_args(argv)
     _, old, new = _switch(args.switch)
     prof = cProfile.Profile(time.process_time) if args.profile else None
@@ -162,22 +240,39 @@ def main(argv=None) -> int:
            "mode": "sequential" if args.sequential else "alternating"}
     with tempfile.TemporaryDirectory(prefix="keyhole-weldab-") as tmp:
         tmp = Path(tmp)
+        if args.warm:
+            import copy
+
+            warm = copy.copy(args)
+            warm.end = _checkpoint_time(args.resume) + args.block
+            warm.why = False
+            _resumed_window(warm, tmp / "warm", lambda k: old, None)
+            res["warm_block_s"] = args.block
         if args.sequential:
             tot_old, _, sim_old, t0 = _resumed_window(args, tmp / "old", lambda k: old, prof)
             state_old = {k: v.copy() for k, v in sim_old.state().items()}
+            res["state_old"] = _state_summary(sim_old)
             del sim_old
             tot_new, carried, sim, _ = _resumed_window(args, tmp / "new", lambda k: new, prof)
             state_new = sim.state()
-            differ = [k for k in state_old if not _same(state_old[k], state_new[k])]
+            res["state_new"] = _state_summary(sim)
+            differ = [k for k in set(state_old) | set(state_new)
+                      if k not in state_old or k not in state_new
+                      or not _same(state_old[k], state_new[k])]
             res["bit_for_bit"] = not differ
             res["arrays_that_differ"] = differ
             tot = {old: tot_old[old], new: tot_new[new]}
+            tot_why = {"builds_why": {old: tot_old.get("builds_why"), new: tot_new.get("builds_why")}}
         else:
+            tot_why = {}
             tot, carried, sim, t0 = _resumed_window(
                 args, tmp / "ab", (lambda k: new) if args.only_new else
                 (lambda k: old if k % 2 == 0 else new), prof)
     res.update({"t_start_s": t0, "particles": sim.particles.n,
                 "load_avg_1min": os.getloadavg()[0], "carried_at_builds": carried})
+    for key in ("builds_why",):
+        if key in tot_why:
+            res[key] = tot_why[key]
     for v in (old, new):
         r = tot[v]
         ps = max(r["particle_steps"], 1.0)
