@@ -634,3 +634,168 @@ def solid_kick(v, v_from, a1, a0, solid, dt):
         if solid[i]:
             for d in range(dim):
                 v[i, d] = v_from[i, d] + dt * (a1[i, d] - a0[i, d])
+
+
+@njit(cache=True, parallel=True)
+def solid_internal_rates_3d(x, v, m, rho, S, sig, R, solid, mobile, nbr_start, nbr_idx, h,
+                            kernel, w_norm, shear_mod, c_solid, alpha_solid, n_as, w_dp, w_ref,
+                            inv_inertia, support, c2_contact, sig_over_rho2, out_a, out_drho,
+                            out_dS):
+    """:func:`solid_rates` with ``pairs = PAIRS_INTERNAL`` in 3D, the same arithmetic (bit for
+    bit) with the pair sums in scalars: the fast rates of the solid's substeps.
+
+    Every floating-point operation of :func:`solid_rates` is kept, in the same order; what
+    changes is where the values live: the sums ``L_g``, ``M`` and the acceleration are 21
+    scalars instead of small heap arrays (which the compiler keeps in memory, a load and a
+    store per term), the three components are written out, and ``sigma_j / rho_j^2`` — the
+    same product ``sig_j * (1 / (rho_j rho_j))`` that :func:`solid_rates` forms per pair — is
+    formed once per particle (first loop, into ``sig_over_rho2``; a clamp pair's mirror
+    carries ``sigma_i / rho_i^2``, the same row).  The tests compare the two kernels bit for
+    bit (``tests/physics/test_elastic_fast_rates.py``).
+
+    Arguments as :func:`solid_rates` (x, v : (n, 3); S, sig, R : (n, 3, 3)), without the melt's
+    and gravity's (this split has neither); sig_over_rho2 : (n, 3, 3) float64 Pa m^6/kg^2,
+    scratch, written on solid rows.  Writes solid rows of ``out_a`` and ``out_drho`` and every
+    row of ``out_dS`` (zero off the solid), as :func:`solid_rates`.
+    """
+    n = x.shape[0]
+    r2max = support_radius2(h)
+    eta2 = 0.01 * h * h
+    for i in prange(n):
+        if solid[i]:
+            inv2 = 1.0 / (rho[i] * rho[i])
+            for a in range(3):
+                for b in range(3):
+                    sig_over_rho2[i, a, b] = sig[i, a, b] * inv2
+    for i in prange(n):
+        for a in range(3):
+            for b in range(3):
+                out_dS[i, a, b] = 0.0
+        if not solid[i]:
+            continue
+        l00 = l01 = l02 = l10 = l11 = l12 = l20 = l21 = l22 = 0.0
+        m00 = m01 = m02 = m10 = m11 = m12 = m20 = m21 = m22 = 0.0
+        ac0 = ac1 = ac2 = 0.0
+        contact_density = 0.0
+        cg0 = cg1 = cg2 = 0.0
+        rho_i = rho[i]
+        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+        vi0, vi1, vi2 = v[i, 0], v[i, 1], v[i, 2]
+        q00, q01, q02 = sig_over_rho2[i, 0, 0], sig_over_rho2[i, 0, 1], sig_over_rho2[i, 0, 2]
+        q10, q11, q12 = sig_over_rho2[i, 1, 0], sig_over_rho2[i, 1, 1], sig_over_rho2[i, 1, 2]
+        q20, q21, q22 = sig_over_rho2[i, 2, 0], sig_over_rho2[i, 2, 1], sig_over_rho2[i, 2, 2]
+        R00, R01, R02 = R[i, 0, 0], R[i, 0, 1], R[i, 0, 2]
+        R10, R11, R12 = R[i, 1, 0], R[i, 1, 1], R[i, 1, 2]
+        R20, R21, R22 = R[i, 2, 0], R[i, 2, 1], R[i, 2, 2]
+        w_ref_i = w_ref[i]
+        for kk in range(nbr_start[i], nbr_start[i + 1]):
+            j = nbr_idx[kk]
+            if mobile[j]:
+                continue  # the melt's pairs are the slow rate's
+            x0 = xi0 - x[j, 0]
+            x1 = xi1 - x[j, 1]
+            x2 = xi2 - x[j, 2]
+            r2 = x0 * x0
+            r2 += x1 * x1
+            r2 += x2 * x2
+            if r2 >= r2max:
+                continue
+            r = math.sqrt(r2)
+            F = kernel_dw_over_r(r, h, w_norm, kernel)
+            if solid[j]:
+                Vj = m[j] / rho[j]
+                mj = m[j]
+                rho_j = rho[j]
+                jj = np.int64(j)
+            elif support == SUPPORT_CONTACT:
+                w_over = kernel_w(r, h, w_norm, kernel) - w_dp
+                if w_over > 0.0:
+                    contact_density += m[j] * w_over
+                Vj = m[j] / rho[j]
+                cg0 += Vj * F * x0
+                cg1 += Vj * F * x1
+                cg2 += Vj * F * x2
+                continue
+            else:
+                Vj = m[j] / rho[j]
+                mj = rho_i * Vj
+                rho_j = rho_i
+                jj = np.int64(i)
+            vj0, vj1, vj2 = v[j, 0], v[j, 1], v[j, 2]
+            vdotx = 0.0
+            vdotx += (vi0 - vj0) * x0
+            vdotx += (vi1 - vj1) * x1
+            vdotx += (vi2 - vj2) * x2
+            d0 = Vj * (vj0 - vi0) * F
+            d1 = Vj * (vj1 - vi1) * F
+            d2 = Vj * (vj2 - vi2) * F
+            l00 += d0 * x0
+            l01 += d0 * x1
+            l02 += d0 * x2
+            l10 += d1 * x0
+            l11 += d1 * x1
+            l12 += d1 * x2
+            l20 += d2 * x0
+            l21 += d2 * x1
+            l22 += d2 * x2
+            g = Vj * F
+            g0 = g * x0
+            g1 = g * x1
+            g2 = g * x2
+            m00 -= g0 * x0
+            m01 -= g0 * x1
+            m02 -= g0 * x2
+            m10 -= g1 * x0
+            m11 -= g1 * x1
+            m12 -= g1 * x2
+            m20 -= g2 * x0
+            m21 -= g2 * x1
+            m22 -= g2 * x2
+            pi_ij = 0.0
+            if alpha_solid > 0.0 and vdotx < 0.0:
+                mu_ij = h * vdotx / (r2 + eta2)
+                pi_ij = -alpha_solid * c_solid * mu_ij / (0.5 * (rho_i + rho_j))
+            fn = 0.0
+            if n_as > 0.0:
+                fn = fn_power(kernel_w(r, h, w_norm, kernel) / max(w_ref_i, w_ref[jj]), n_as)
+            t00 = q00 + sig_over_rho2[jj, 0, 0] + fn * (R00 + R[jj, 0, 0]) - pi_ij
+            t01 = q01 + sig_over_rho2[jj, 0, 1] + fn * (R01 + R[jj, 0, 1])
+            t02 = q02 + sig_over_rho2[jj, 0, 2] + fn * (R02 + R[jj, 0, 2])
+            t10 = q10 + sig_over_rho2[jj, 1, 0] + fn * (R10 + R[jj, 1, 0])
+            t11 = q11 + sig_over_rho2[jj, 1, 1] + fn * (R11 + R[jj, 1, 1]) - pi_ij
+            t12 = q12 + sig_over_rho2[jj, 1, 2] + fn * (R12 + R[jj, 1, 2])
+            t20 = q20 + sig_over_rho2[jj, 2, 0] + fn * (R20 + R[jj, 2, 0])
+            t21 = q21 + sig_over_rho2[jj, 2, 1] + fn * (R21 + R[jj, 2, 1])
+            t22 = q22 + sig_over_rho2[jj, 2, 2] + fn * (R22 + R[jj, 2, 2]) - pi_ij
+            s0 = 0.0
+            s0 += t00 * F * x0
+            s0 += t01 * F * x1
+            s0 += t02 * F * x2
+            s1 = 0.0
+            s1 += t10 * F * x0
+            s1 += t11 * F * x1
+            s1 += t12 * F * x2
+            s2 = 0.0
+            s2 += t20 * F * x0
+            s2 += t21 * F * x1
+            s2 += t22 * F * x2
+            ac0 += mj * s0
+            ac1 += mj * s1
+            ac2 += mj * s2
+        if contact_density > 0.0:
+            coef = -2.0 * contact_density * c2_contact / rho_i
+            ac0 += coef * cg0
+            ac1 += coef * cg1
+            ac2 += coef * cg2
+        out_a[i, 0] = ac0 * inv_inertia
+        out_a[i, 1] = ac1 * inv_inertia
+        out_a[i, 2] = ac2 * inv_inertia
+        Lg = np.empty((3, 3))
+        Mc = np.empty((3, 3))
+        Lg[0, 0], Lg[0, 1], Lg[0, 2] = l00, l01, l02
+        Lg[1, 0], Lg[1, 1], Lg[1, 2] = l10, l11, l12
+        Lg[2, 0], Lg[2, 1], Lg[2, 2] = l20, l21, l22
+        Mc[0, 0], Mc[0, 1], Mc[0, 2] = m00, m01, m02
+        Mc[1, 0], Mc[1, 1], Mc[1, 2] = m10, m11, m12
+        Mc[2, 0], Mc[2, 1], Mc[2, 2] = m20, m21, m22
+        out_drho[i] = -rho_i * jaumann_rate(i, Lg, Mc, S, shear_mod, out_dS)

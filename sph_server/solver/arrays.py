@@ -113,7 +113,7 @@ class ArraysMixin:
                                     ("dS0", (n, dim, dim)), ("v_sub0", (n, dim)),
                                     ("rho_sub0", (n,)), ("S_sub0", (n, dim, dim)),
                                     ("disp2", (n,)), ("T_n", (n,)), ("T_sub", (n,)),
-                                    ("v_end", (n, dim))):
+                                    ("v_end", (n, dim)), ("sig_over_rho2", (n, dim, dim))):
                     setattr(self, name, np.zeros(shape))
         else:
             self.S = self.dS = self.dS_new = self.S0 = _EMPTY3

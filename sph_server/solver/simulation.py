@@ -61,7 +61,7 @@ import math
 import numpy as np
 
 from sph_server.solid.elastic_solid import (PAIRS_INTERNAL, SUPPORT_CODES, elastic_moduli, elastic_stress,
-                                         solid_rates)
+                                         solid_internal_rates_3d, solid_rates)
 from sph_server.solver.arrays import _EMPTY1, _EMPTY2, _EMPTY3, ArraysMixin, _with_ghost_rows
 from sph_server.solver.integrator import SERIAL_BELOW_ROWS, SolverError, serial_below
 from sph_server.solver.step import StepMixin
@@ -391,6 +391,14 @@ class Simulation(ArraysMixin, StepMixin):
         with serial_below(self.n_solid, SERIAL_BELOW_PAIR_ROWS):
             elastic_stress(p.rho, self.S, T, self.solid, self.rho_free, self.T_free,
                            self.c2_solid, self.alpha_lin, self.eps_as, p.p, self.sig, self.R_as)
+            if self.dim == 3:  # the same arithmetic, the sums in scalars (bit for bit)
+                solid_internal_rates_3d(p.x, p.v, p.m, p.rho, self.S, self.sig, self.R_as,
+                                        self.solid, self.mobile, self.nbr_start, self.nbr_idx,
+                                        self.h, self.kernel, self.w_norm, self.mu,
+                                        self.c_solid_av, self.alpha_solid, self.n_as, self.w_dp,
+                                        self.w_ref, 1.0 / self.solid_inertia, self.solid_support,
+                                        self.c2_solid, self.sig_over_rho2, a, drho, dS)
+                return
             solid_rates(p.x, p.v, p.m, p.rho, self.S, self.sig, self.R_as, self.solid,
                         self.mobile, _EMPTY1, _EMPTY1, _EMPTY2, self.nbr_start, self.nbr_idx,
                         self.h, self.kernel, self.w_norm, self.mu, self.c_solid_av,
