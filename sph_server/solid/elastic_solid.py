@@ -75,7 +75,9 @@ Two users of the kernels:
   With ``[solver] solid_substeps`` > 1 the simulation splits these rates (argument
   ``pairs`` of :func:`solid_rates`): the melt's reaction and gravity (slow, once per melt
   step) and the solid and clamp pairs (fast, every substep of its own stable step:
-  :func:`solid_substep_predict`, :func:`solid_substep_correct`, :func:`solid_kick`).
+  :func:`solid_substep_predict`, :func:`solid_substep_correct`, :func:`solid_kick`; in 3D the
+  fast rates come from :func:`solid_internal_rates_3d`, the same arithmetic with the pair
+  sums in scalars).
 * ``sph_server.solid.standalone.ElasticSolid``, a standalone integrator (velocity Verlet
   with a predicted rate evaluation, as ``sph_server.solver.integrator``) for a solid alone
   with clamped particles, kept as the reference that the in-simulation solid is compared
