@@ -35,6 +35,11 @@ class PhysicsConfig:
         (``sph_server.surface.recoil_pressure``): "particle" (default, A = dx^(dim-1), the surface
         patch one particle stands for: the local vapour flux) or "spot" (A = π r_spot², the
         paper's "area of the laser spot at the surface"; needs ``[laser]``).
+    recoil_reach_m : float, m — optional: how far the recoil force of an evaporating particle
+        reaches (``sph_server.surface.recoil_spreading``), with ``recoil_area = "particle"``
+        only: F_i is spread over the facing surface particles within recoil_reach_m, weighted
+        by W(r, recoil_reach_m / 2), a patch of fixed size at every dx. Default: none — within
+        the kernel's 2h, weighted by W(r, h) (a patch that shrinks with dx).
     evaporation : str — how a particle in the evaporation range loses its vapour
         (``sph_server.heat.phase_change``): "mass_flux" (default: after every step the vapour
         mass m (h − h_ev0)/H_v, the Chen–Wang mass flux Q_s/H_v integrated over the step,
@@ -79,6 +84,7 @@ class PhysicsConfig:
     recoil: bool = False
     recoil_mode: str = "increment"
     recoil_area: str = "particle"
+    recoil_reach_m: float | None = None
     evaporation: str = "mass_flux"
     surface_tension: bool = False
     marangoni: bool = False
@@ -105,6 +111,12 @@ class PhysicsConfig:
             err("recoil_mode", f"must be 'increment' or 'eq4', got {self.recoil_mode!r}")
         if self.recoil_area not in ("particle", "spot"):
             err("recoil_area", f"must be 'particle' or 'spot', got {self.recoil_area!r}")
+        if self.recoil_reach_m is not None:
+            if not (self.recoil_reach_m > 0 and math.isfinite(self.recoil_reach_m)):
+                err("recoil_reach_m", f"must be > 0 m and finite, got {self.recoil_reach_m}")
+            if self.recoil_area != "particle":
+                err("recoil_reach_m", f"applies to recoil_area = 'particle' only, got "
+                                      f"recoil_area = {self.recoil_area!r}")
         if self.evaporation not in ("mass_flux", "enthalpy"):
             err("evaporation", f"must be 'mass_flux' or 'enthalpy', got {self.evaporation!r}")
         if self.recoil and not self.phase_change:

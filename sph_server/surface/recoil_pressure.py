@@ -27,6 +27,14 @@ The area A of eqs. 2 and 5 (``[physics] recoil_area``, :func:`recoil_area`):
 Both give the same total force to within the √T_s of the vapour's speed: F_i = p_s,i A =
 (Q_s,i/H_v) √(π k_B T_s,i/(2 m_v)), the momentum flux of the vapour mass flux Q_s,i/H_v.
 
+The reach of the pressure (``[physics] recoil_reach_m`` = R, ``"particle"`` only): unset
+(default), F_i is spread with the kernel's weights W(r, h) over the receivers within 2h, a
+patch that shrinks with dx; set, with W(r, h_R), h_R = R/2, over the receivers within R, a
+patch of fixed physical size at every dx (R = 2h reproduces the default's weights; R ≤ 2h
+uses the neighbour list, R > 2h a radius search,
+:func:`sph_server.surface.recoil_spreading._spread_pairs`). The total force is Σ_i F_i either
+way.
+
 Outputs per particle (for frames): ``p_recoil`` (Pa) — the pressure acting on particle j,
 Σ f_j / dx^(dim−1); ``p_evap`` (Pa) — eq. 2's p_s,i of an evaporating particle;
 ``T_surface`` (K) — its T_s. ``last_force_N`` and ``last_vapour_kg_s`` are Σ_i F_i and
@@ -44,13 +52,32 @@ import math
 
 import numpy as np
 
+from scipy.spatial import cKDTree
+
+from sph_server.base.kernels import kernel_sigma
+from sph_server.base.symmetry import image_signs
 from sph_server.heat.enthalpy import H_V
 from sph_server.surface.recoil import recoil_params
 from sph_server.surface.recoil_spreading import (
-    _candidates, _mark_reach_csr, _mark_reach_radius, _sources, _spread_kernel, _spread_tophat)
+    _candidates, _mark_reach_csr, _mark_reach_radius, _sources, _spread_kernel, _spread_pairs,
+    _spread_tophat)
 from sph_server.surface.surface_detection import detect_surface_kernel
 
-__all__ = ["recoil_area", "RecoilPressure"]
+__all__ = ["recoil_area", "check_reach", "RecoilPressure"]
+
+
+def check_reach(reach_m) -> float | None:
+    """``[physics] recoil_reach_m``: None (the kernel's 2h) or a positive finite float, m.
+
+    Raises ValueError naming the key for anything else (a bool, a string, 0, a negative
+    number, inf, nan)."""
+    if reach_m is None:
+        return None
+    if isinstance(reach_m, bool) or not isinstance(reach_m, (int, float)):
+        raise ValueError(f"recoil_reach_m must be a number (m), got {reach_m!r}")
+    if not (reach_m > 0 and math.isfinite(reach_m)):
+        raise ValueError(f"recoil_reach_m must be > 0 m and finite, got {reach_m!r}")
+    return float(reach_m)
 
 
 def recoil_area(mode: str, dim: int, dx: float, spot_radius_m: float | None) -> float:
@@ -82,18 +109,30 @@ class RecoilPressure:
     area : "particle" (default) or "spot" — A of eqs. 2 and 5 and where the pressure acts
         (module docstring)
     spot_radius_m : float, m — the laser spot radius; needed for ``area = "spot"``
+    reach_m : float, m, or None — ``[physics] recoil_reach_m`` (module docstring): the receivers
+        within reach_m, weighted by W(r, reach_m / 2); None (default): within 2h, by W(r, h).
+        Only with ``area = "particle"``.
+
+    Attributes
+    ----------
+    radius_search_always : bool — take the receivers from the radius search even where the
+        neighbour list reaches (reach_m ≤ 2h); False (default). For tests of the search.
     """
 
     name = "recoil_pressure"
 
     def __init__(self, materials, thermo, p_ambient=101325.0, cone_angle_rad=np.pi / 3, mode="increment",
-                 area="particle", spot_radius_m=None):
+                 area="particle", spot_radius_m=None, reach_m=None):
         if mode not in ("eq4", "increment"):
             raise ValueError(f"recoil mode must be 'eq4' or 'increment', got {mode!r}")
         if area not in ("particle", "spot"):
             raise ValueError(f"recoil area must be 'particle' or 'spot', got {area!r}")
         if area == "spot":
             recoil_area("spot", 3, 1.0, spot_radius_m)  # checks the radius
+        self.reach_m = check_reach(reach_m)
+        if self.reach_m is not None and area != "particle":
+            raise ValueError(f"recoil_reach_m applies to recoil area 'particle', not {area!r}")
+        self.radius_search_always = False
         self.thermo = np.ascontiguousarray(thermo)
         self.recoil = np.stack([recoil_params(m, p_ambient) for m in materials])
         self.cone = float(cone_angle_rad)
@@ -153,12 +192,22 @@ class RecoilPressure:
         # the surface layer in reach of the candidates: classify it together with them
         reach = np.zeros(n, dtype=np.bool_)
         cand_idx = np.flatnonzero(cand)
+        pairs = None
+        if self.reach_m is not None:
+            h_w = 0.5 * self.reach_m
+            w_norm = kernel_sigma(h_w, sim.dim, sim.kernel)
+        else:
+            h_w, w_norm = sim.h, sim.w_norm
         if spot:
             radius = math.sqrt(A / math.pi) if sim.dim == 3 else 0.5 * A
             lo = p.x[cand_idx].min(axis=0) - radius
             hi = p.x[cand_idx].max(axis=0) + radius
             sel = np.flatnonzero(np.all((p.x > lo) & (p.x < hi), axis=1) & (sim.mobile != 0))
             _mark_reach_radius(cand_idx, sel, p.x, radius, reach)
+            reach |= cand
+        elif self.reach_m is not None and (self.reach_m > sim.support or self.radius_search_always):
+            pairs = self._reach_pairs(sim, cand_idx, n_real, gh)
+            reach[pairs[1]] = True
             reach |= cand
         else:
             _mark_reach_csr(cand, sim.mobile, sim.nbr_start, sim.nbr_idx, reach)
@@ -187,9 +236,12 @@ class RecoilPressure:
         if spot:
             _spread_tophat(cand_idx, F, np.flatnonzero(recv), normal, p.x, p.m, p.rho, radius,
                            area_lattice, a_out, self.p_recoil)
+        elif pairs is not None:
+            _spread_pairs(cand_idx, F, *pairs, recv, normal, p.x, p.m, p.rho, h_w, w_norm,
+                          sim.kernel, area_lattice, a_out, self.p_recoil)
         else:
             _spread_kernel(cand_idx, F, recv, normal, p.x, p.m, p.rho, sim.nbr_start, sim.nbr_idx,
-                           sim.h, sim.w_norm, sim.kernel, area_lattice, a_out, self.p_recoil)
+                           h_w, w_norm, sim.kernel, area_lattice, a_out, self.p_recoil)
         if gh is not None:
             g = gh.n_ghost
             np.add.at(a_out, gh.src, a_out[n_real:n_real + g] * gh.sign)
@@ -198,3 +250,33 @@ class RecoilPressure:
         self.last_force_N = float(F.sum())
         hv = self.thermo[p.material[cand_idx], H_V]
         self.last_vapour_kg_s = float(np.sum(q_s / hv))
+
+    def _reach_pairs(self, sim, cand_idx, n_real, gh):
+        """The (candidate, receiver, image) pairs within reach_m, for :func:`_spread_pairs`.
+
+        Receivers are real mobile rows j with |x_i − σ x_j| < reach_m for some image σ of the
+        symmetry planes (the identity only without planes), i.e. x_j within reach_m of σ x_i.
+        Returns (pair_start (nc+1,) int64, pair_j int64, pair_img int64, signs (M, dim))."""
+        x = sim.particles.x
+        dim = sim.dim
+        R = self.reach_m
+        signs = image_signs(gh.axes, dim) if gh is not None else np.ones((1, dim))
+        nc = cand_idx.size
+        img = (signs[:, None, :] * x[cand_idx][None, :, :]).reshape(-1, dim)  # image-major
+        lo = img.min(axis=0) - R
+        hi = img.max(axis=0) + R
+        xr = x[:n_real]
+        sel = np.flatnonzero(np.all((xr > lo) & (xr < hi), axis=1) & (sim.mobile[:n_real] != 0))
+        hits = cKDTree(xr[sel]).query_ball_point(img, R)
+        starts = [0]
+        js, ims = [], []
+        for k in range(nc):
+            for s in range(signs.shape[0]):
+                found = np.sort(np.asarray(hits[s * nc + k], dtype=np.int64))
+                js.append(sel[found])
+                ims.append(np.full(found.size, s, dtype=np.int64))
+            starts.append(starts[-1] + sum(a.size for a in js[-signs.shape[0]:]))
+        pair_j = np.concatenate(js) if js else np.zeros(0, dtype=np.int64)
+        pair_img = np.concatenate(ims) if ims else np.zeros(0, dtype=np.int64)
+        return (np.asarray(starts, dtype=np.int64), pair_j.astype(np.int64),
+                pair_img, np.ascontiguousarray(signs))

@@ -10,7 +10,15 @@ along their own inward normal,
     f_j = F_i w_ij V_j / Σ_k w_ik V_k,        a_j += −f_j n̂_j / m_j,
 
 with w_ij = W(|x_i − x_j|, h) within 2h (``"particle"``), or w_ij = 1 within r_A = sqrt(A/π)
-(3D; A/2 in 2D) (``"spot"``). Σ_j f_j = F_i exactly, so the force on the melt is ∫ p_s dA;
+(3D; A/2 in 2D) (``"spot"``). With ``[physics] recoil_reach_m`` = R set (``"particle"``
+only), the reach is a fixed physical distance instead of the kernel's 2h, whatever dx:
+
+    w_ij = W(|x_i − x_j|, h_R),   h_R = R / 2,
+
+so receivers within R take part (R = 2h gives the default's weights). Beyond the neighbour
+list's reach (R > 2h) the receivers come from a radius search over the mobile particles
+(:func:`_spread_pairs`), with the symmetry planes' mirror images of every receiver taken
+explicitly, as the ghost tail does within 2h + skin. Σ_j f_j = F_i exactly, so the force on the melt is ∫ p_s dA;
 the volume weights V_j = m_j/ρ_j (as the heat sources' ζ_s, paper eq. 10) give every
 receiver of one source the same acceleration whatever its mass. For a flat surface under a
 uniform flux the pressure on every receiver away from the region's edge is p_s
@@ -164,3 +172,61 @@ def _spread_tophat(idx, F, recv_idx, normal, x, m, rho, radius, area_lattice, a,
             j = recv_idx[q]
             if distance2(x, i, x, j) < r2max and _facing(normal, i, j):
                 _push(j, c * m[j] / rho[j], m, normal, area_lattice, a, p_out)
+
+
+@njit(cache=True)
+def _spread_pairs(idx, F, pair_start, pair_j, pair_img, signs, recv, normal, x, m, rho, h,
+                  w_norm, kernel, area_lattice, a, p_out):
+    """f_j = F_i W(|x_i − σ x_j|, h) V_j / Σ W V over the pairs (i, j, σ) of a radius search.
+
+    Parameters
+    ----------
+    idx : (nc,) int64 — the candidates i (real rows); F : (nc,) float64, N — their F_i.
+    pair_start : (nc + 1,) int64 — CSR offsets: the pairs of candidate idx[k] are
+        pair_start[k] .. pair_start[k + 1].
+    pair_j : (np,) int64 — the receiver j of each pair (a real row).
+    pair_img : (np,) int64 — the row of ``signs`` of each pair: the receiver stands at
+        σ x_j with normal σ n̂_j (σ = signs[pair_img], +-1 per axis; row 0 is the identity).
+        The mirror image σj of a real j is the full body's particle across the symmetry
+        planes; its push f along −σ n̂_j, mirrored back onto j, is f along −n̂_j (as the
+        ghost tail folds its rates onto the sources).
+    signs : (M, dim) float64.
+    recv : (n,) bool — surface particles that may receive; normal : (n, dim) float64.
+    x (n, dim) m, m (n,) kg, rho (n,) kg/m^3; h (m), w_norm, kernel: W's smoothing length
+        (R / 2), normalisation and code. a (n, dim) m/s^2 and p_out (n,) Pa: added to.
+    """
+    dim = x.shape[1]
+    for k in range(idx.shape[0]):
+        if F[k] <= 0.0:
+            continue
+        i = idx[k]
+        S = 0.0
+        for q in range(pair_start[k], pair_start[k + 1]):
+            j = pair_j[q]
+            if recv[j]:
+                s = pair_img[q]
+                c = 0.0
+                r2 = 0.0
+                for d in range(dim):
+                    c += normal[i, d] * signs[s, d] * normal[j, d]
+                    dd = x[i, d] - signs[s, d] * x[j, d]
+                    r2 += dd * dd
+                if c > FACING_COS:
+                    S += kernel_w(math.sqrt(r2), h, w_norm, kernel) * m[j] / rho[j]
+        if S <= 0.0:
+            continue
+        cF = F[k] / S
+        for q in range(pair_start[k], pair_start[k + 1]):
+            j = pair_j[q]
+            if recv[j]:
+                s = pair_img[q]
+                c = 0.0
+                r2 = 0.0
+                for d in range(dim):
+                    c += normal[i, d] * signs[s, d] * normal[j, d]
+                    dd = x[i, d] - signs[s, d] * x[j, d]
+                    r2 += dd * dd
+                if c > FACING_COS:
+                    f = cF * kernel_w(math.sqrt(r2), h, w_norm, kernel) * m[j] / rho[j]
+                    if f > 0.0:
+                        _push(j, f, m, normal, area_lattice, a, p_out)

@@ -34,7 +34,7 @@ class Recoil(RecoilPressure, TermBase):
         self.method = "chen_wang_" + ph.recoil_mode
         RecoilPressure.__init__(self, sim.materials, sim.params_table, ph.ambient_pressure,
                                 math.radians(cfg.cone_angle_deg), ph.recoil_mode,
-                                area=ph.recoil_area,
+                                area=ph.recoil_area, reach_m=ph.recoil_reach_m,
                                 spot_radius_m=laser.spot_diameter_m / 2 if laser is not None else None)
         self._resize(sim.particles.n)
 
