@@ -175,6 +175,22 @@ def _spread_tophat(idx, F, recv_idx, normal, x, m, rho, radius, area_lattice, a,
 
 
 @njit(cache=True)
+def _image_w(i, j, s, signs, normal, x, h, w_norm, kernel):
+    """W(|x_i − S_s x_j|, h) for the receiver j seen through the mirror S_s = diag(signs[s])
+    (s = 0: itself); −1 where its mirrored surface does not face the same way
+    (n̂_i · S_s n̂_j ≤ cos 60°)."""
+    c = 0.0
+    r2 = 0.0
+    for d in range(x.shape[1]):
+        c += normal[i, d] * signs[s, d] * normal[j, d]
+        dd = x[i, d] - signs[s, d] * x[j, d]
+        r2 += dd * dd
+    if c > FACING_COS:
+        return kernel_w(math.sqrt(r2), h, w_norm, kernel)
+    return -1.0
+
+
+@njit(cache=True)
 def _spread_pairs(idx, F, pair_start, pair_j, pair_img, signs, recv, normal, x, m, rho, h,
                   w_norm, kernel, area_lattice, a, p_out):
     """f_j = F_i W(|x_i − σ x_j|, h) V_j / Σ W V over the pairs (i, j, σ) of a radius search.
@@ -195,7 +211,6 @@ def _spread_pairs(idx, F, pair_start, pair_j, pair_img, signs, recv, normal, x, 
     x (n, dim) m, m (n,) kg, rho (n,) kg/m^3; h (m), w_norm, kernel: W's smoothing length
         (R / 2), normalisation and code. a (n, dim) m/s^2 and p_out (n,) Pa: added to.
     """
-    dim = x.shape[1]
     for k in range(idx.shape[0]):
         if F[k] <= 0.0:
             continue
@@ -204,29 +219,17 @@ def _spread_pairs(idx, F, pair_start, pair_j, pair_img, signs, recv, normal, x, 
         for q in range(pair_start[k], pair_start[k + 1]):
             j = pair_j[q]
             if recv[j]:
-                s = pair_img[q]
-                c = 0.0
-                r2 = 0.0
-                for d in range(dim):
-                    c += normal[i, d] * signs[s, d] * normal[j, d]
-                    dd = x[i, d] - signs[s, d] * x[j, d]
-                    r2 += dd * dd
-                if c > FACING_COS:
-                    S += kernel_w(math.sqrt(r2), h, w_norm, kernel) * m[j] / rho[j]
+                w = _image_w(i, j, pair_img[q], signs, normal, x, h, w_norm, kernel)
+                if w >= 0.0:
+                    S += w * m[j] / rho[j]
         if S <= 0.0:
             continue
         cF = F[k] / S
         for q in range(pair_start[k], pair_start[k + 1]):
             j = pair_j[q]
             if recv[j]:
-                s = pair_img[q]
-                c = 0.0
-                r2 = 0.0
-                for d in range(dim):
-                    c += normal[i, d] * signs[s, d] * normal[j, d]
-                    dd = x[i, d] - signs[s, d] * x[j, d]
-                    r2 += dd * dd
-                if c > FACING_COS:
-                    f = cF * kernel_w(math.sqrt(r2), h, w_norm, kernel) * m[j] / rho[j]
+                w = _image_w(i, j, pair_img[q], signs, normal, x, h, w_norm, kernel)
+                if w >= 0.0:
+                    f = cF * w * m[j] / rho[j]
                     if f > 0.0:
                         _push(j, f, m, normal, area_lattice, a, p_out)
