@@ -21,6 +21,10 @@ Switches:
 * ``neighbour_check`` — ``Simulation.neighbour_check`` (``[solver] neighbour_check``):
   ``"fastest"`` (old) or ``"pairs"`` (new), when the list is rebuilt. Not a bit-for-bit
   change: the builds come at other steps (``bit_for_bit`` then says how the states differ).
+* ``reuse_rates`` — ``Simulation.reuse_rates`` (``[solver] reuse_rates``): false (old) or
+  true (new): the rates kept through a build, only the heat sources' part replaced after a
+  re-deposit. Not bit for bit (the steps after a build or re-deposit start from other
+  rates); ``heat_replacements`` counts the partial evaluations.
 
 ``carried_at_builds``: ``Conduction.carried`` (planes, normalisations and pair lists carried
 across the last build of a block, of n rows) after every block with a build.
@@ -74,9 +78,14 @@ def _switch(name):
             sim.neighbour_check = value
 
         return set_check, "fastest", "pairs"
+    if name == "reuse_rates":
+        def set_reuse(value, sim):
+            sim.reuse_rates = value
+
+        return set_reuse, False, True
     if name not in SWITCHES:
         raise SystemExit(f"--switch {name!r}: known switches are "
-                         f"{sorted(SWITCHES) + ['neighbour_check']}")
+                         f"{sorted(SWITCHES) + ['neighbour_check', 'reuse_rates']}")
     from sph_server.terms.conduction import Conduction
 
     def set_(value, sim):
@@ -178,7 +187,7 @@ def _resumed_window(args, tmp, schedule, prof):
     run._begin_window(DirectExchange(run), t_k)  # this window's heat sources
     count = count_evaluations(sim)
     tot = {v: {"cpu_s": 0.0, "wall_s": 0.0, "particle_steps": 0.0, "steps": 0, "builds": 0,
-               "evaluations": 0, "blocks": 0} for v in (old, new)}
+               "evaluations": 0, "heat_replacements": 0, "blocks": 0} for v in (old, new)}
     why = _record_builds(sim) if getattr(args, "why", False) else None
     cond = sim.term("conduction")
     carried = []  # (planes, normalisations, pair lists carried, rows) after each block
@@ -188,6 +197,7 @@ def _resumed_window(args, tmp, schedule, prof):
         set_(value, sim)
         t_next = min(sim.t + args.block, args.end)
         s0, b0, e0, n0 = sim.stats.steps, sim.stats.neighbour_builds, count["n"], sim.particles.n
+        q0 = count["replaced"]
         w0, c0 = time.perf_counter(), time.process_time()
         if prof is not None:
             prof.enable()
@@ -202,6 +212,7 @@ def _resumed_window(args, tmp, schedule, prof):
         r["particle_steps"] += ds * 0.5 * (n0 + sim.particles.n)
         r["builds"] += sim.stats.neighbour_builds - b0
         r["evaluations"] += count["n"] - e0
+        r["heat_replacements"] += count["replaced"] - q0
         r["blocks"] += 1
         if cond is not None and sim.stats.neighbour_builds != b0:
             carried.append(list(cond.carried))

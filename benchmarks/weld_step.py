@@ -61,15 +61,23 @@ if str(ROOT) not in sys.path:
 
 def count_evaluations(sim) -> dict:
     """Wrap ``sim._evaluate`` so that every rate evaluation is counted: returns the counter
-    ``{"n": evaluations so far}`` (the evaluations per step of the tables)."""
+    ``{"n": evaluations so far, "replaced": replacements of the heat sources' part}`` (the
+    evaluations per step of the tables; ``[solver] reuse_rates``' partial ones,
+    ``Simulation._replace_heat_sources``, apart)."""
     evaluate = sim._evaluate
-    count = {"n": 0}
+    replace = sim._replace_heat_sources
+    count = {"n": 0, "replaced": 0}
 
     def counted(*a, **k):
         count["n"] += 1
         return evaluate(*a, **k)
 
+    def replaced():
+        count["replaced"] += 1
+        return replace()
+
     sim._evaluate = counted
+    sim._replace_heat_sources = replaced
     return count
 
 def array_bytes(*objs) -> int:
@@ -132,7 +140,7 @@ def run_weld(scene_path: Path, out: Path, warm: float, profile: bool, resume: Pa
     tracer = DirectExchange(run)
     sim = run.sim
     rec = {"advance_s": 0.0, "advance_cpu_s": 0.0, "particle_steps": 0, "steps": 0, "evaluations": 0, "builds": 0,
-           "state": None, "t_state": None, "n_state": None, "governing": {}}
+           "replaced": 0, "state": None, "t_state": None, "n_state": None, "governing": {}}
     count = count_evaluations(sim)
     advance = run._advance
     # CPU time of the process: on a loaded machine the wall time also counts the waits
@@ -147,6 +155,7 @@ def run_weld(scene_path: Path, out: Path, warm: float, profile: bool, resume: Pa
             rec["loop_t0"] = time.perf_counter()
             rec["trace_s0"] = tracer.trace_s
         s0, e0, b0, n0 = sim.stats.steps, count["n"], sim.stats.neighbour_builds, sim.particles.n
+        q0 = count["replaced"]
         g0 = dict(sim.stats.governing)
         if prof is not None:
             prof.enable()
@@ -160,6 +169,7 @@ def run_weld(scene_path: Path, out: Path, warm: float, profile: bool, resume: Pa
         rec["steps"] += ds
         rec["particle_steps"] += ds * 0.5 * (n0 + sim.particles.n)
         rec["evaluations"] += count["n"] - e0
+        rec["replaced"] += count["replaced"] - q0
         rec["builds"] += sim.stats.neighbour_builds - b0
         for name, count_ in sim.stats.governing.items():
             rec["governing"][name] = rec["governing"].get(name, 0) + count_ - g0.get(name, 0)
@@ -221,6 +231,8 @@ def main(argv=None) -> int:
                          "the pairs' pass took it: Conduction.norm_in_pairs = False)")
     ap.add_argument("--neighbour-check", choices=("fastest", "pairs"),
                     help="set [solver] neighbour_check in the scene copy (default: the scene's)")
+    ap.add_argument("--reuse-rates", action="store_true",
+                    help="set [solver] reuse_rates = true in the scene copy (default: the scene's)")
     ap.add_argument("--surface-radius", type=float,
                     help="sph_server.run.surface.BeamSurface.list_radius: the surface queries "
                          "that walk the neighbour list take only pairs within this factor of 2h "
@@ -245,12 +257,14 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="keyhole-weldstep-") as tmp:
         tmp = Path(tmp)
         scene_path = _scene_copy(f"{args.scene}@{args.end}", tmp)
-        if args.neighbour_check:
-            text, k = re.subn(r"(?m)^\[solver\]\s*$",
-                              f'[solver]\nneighbour_check = "{args.neighbour_check}"',
+        for key, value in (("neighbour_check", f'"{args.neighbour_check}"' if args.neighbour_check else None),
+                           ("reuse_rates", "true" if args.reuse_rates else None)):
+            if value is None:
+                continue
+            text, k = re.subn(r"(?m)^\[solver\]\s*$", f"[solver]\n{key} = {value}",
                               scene_path.read_text())
             if k != 1:
-                raise SystemExit(f"{args.scene}: no single [solver] section to set neighbour_check in")
+                raise SystemExit(f"{args.scene}: no single [solver] section to set {key} in")
             scene_path.write_text(text)
         t0 = time.perf_counter()
         scene, rec = run_weld(scene_path, tmp / "out", args.warm, args.profile, args.resume)
@@ -267,7 +281,8 @@ def main(argv=None) -> int:
     n = rec["n_final"]
     res = {
         "scene": args.scene, "end_s": args.end, "norm_pass": args.norm_pass,
-        "neighbour_check": rec["sim"].neighbour_check, "surface_radius": args.surface_radius, "warm_s": args.warm, "threads": threads,
+        "neighbour_check": rec["sim"].neighbour_check, "reuse_rates": rec["sim"].reuse_rates,
+        "heat_replacements": rec.get("replaced", 0), "surface_radius": args.surface_radius, "warm_s": args.warm, "threads": threads,
         "particles": rec["n_state"], "weld_steps": rec["steps"],
         "weld_us_per_particle_step": weld_ps * 1e6,
         "loop_us_per_particle_step": loop_ps * 1e6,

@@ -284,6 +284,9 @@ def scene_from_dict(doc: dict, path: str = "<dict>") -> Scene:
             f"{n_est:.3g} particles at solver.dx = {solver.dx:g} m, about {gb:.3g} GB at "
             f"{BYTES_PER_PARTICLE[dim]} bytes per particle; make dx larger or the boxes smaller, "
             "or raise solver.memory_limit_GB if the machine has the memory")
+    if solver.reuse_rates and physics.solid == "elastic":
+        err("solver.reuse_rates", "is not supported with physics.solid = 'elastic' (the "
+                                  "solid's stress rates and substep rates are not carried)")
     if physics.recoil and physics.recoil_area == "spot" and sections.get("laser") is None:
         err("physics.recoil_area", "'spot' needs a [laser] table (A = π (spot_diameter_m/2)²)")
 

@@ -201,6 +201,22 @@ class SolverConfig:
         within 2h; the heat sources (``source_follow = "beam"``) still follow the matter at
         the old cadence, without a build (``Simulation.source_epoch``); results move by the
         builds' other timing (summation order).
+    reuse_rates : bool — fewer rate evaluations (``sph_server.solver.step.StepMixin.step``).
+        false (default): after a neighbour build the rates are evaluated again at the
+        state then (the corrected state of the step before, in the new row order), and after
+        the laser's heat sources are re-deposited (``LaserHeating.after_step``) every rate is
+        evaluated again at the next step.  true: the rates kept from the step's own
+        evaluation (velocity Verlet's rates at n+1, at the predicted state) go on through the
+        build's reordering (the symmetry ghosts' rows their sources' mirrored, a particle
+        folded back across a plane with its acceleration mirrored), and after a re-deposit
+        only the heat source's part of dh and the terms after it in the evaluation order
+        that read dh (recoil) are replaced
+        (``sph_server.solver.simulation.Simulation._replace_heat_sources``); the sources of
+        a new exchange window still start with a full evaluation.  At one state both give
+        a fresh evaluation's rates to round-off; in a run the steps after a build or a
+        re-deposit then start from the predicted state's rates as every other step does,
+        so results move (``benchmarks/README.md``, "fewer evaluations").  Not with an
+        elastic solid (refused).
     max_retries : int — halvings of dt for a non-finite step before giving up. Default 6.
     memory_limit_GB : float, GB — a scene whose estimated memory (particles from the boxes
         and dx, times ``BYTES_PER_PARTICLE`` measured per dimension) exceeds this is refused
@@ -244,6 +260,7 @@ class SolverConfig:
     dt_min: float = 0.0
     skin_factor: float = 0.1
     neighbour_check: str = "fastest"
+    reuse_rates: bool = False
     max_retries: int = 6
     memory_limit_GB: float = 16.0
     heating_fraction: float = 0.1

@@ -138,6 +138,15 @@ class Simulation(ArraysMixin, StepMixin):
         self._disp_bound = math.inf
         #: ``[solver] neighbour_check``: "fastest" or "pairs" (:meth:`_list_expires`)
         self.neighbour_check = sv.neighbour_check
+        #: ``[solver] reuse_rates``: the kept rates go on through a build, and a re-deposit of
+        #: the heat sources replaces only their part (:meth:`_replace_heat_sources`)
+        self.reuse_rates = sv.reuse_rates
+        #: the heat sources changed since the rates were evaluated and only their part of the
+        #: rates is to be replaced before the next step (``set_heat_source(keep_rates=True)``)
+        self._heat_pending = False
+        #: reuse_rates: the rates of the last evaluation just before the heat-source term
+        #: (a, drho, dh, the array they were evaluated into, the build count), or None
+        self._pre_heat = None
         self._x_ref = None  # "pairs": real positions at the build (n, dim), or None
         self._ref_far = None  # the build's gap of the rows it left empty (n,), m
         #: axes of the symmetry planes (int64), for the own-image pairs of the check
@@ -259,6 +268,10 @@ class Simulation(ArraysMixin, StepMixin):
         if fluid is not None:  # the melt's pair loop carries the conduction sum
             fluid.conduction = by_kind.get("conduction")
         self._T_each_eval = self.has_thermal and any(t.reads_temperature for t in self.terms)
+        #: index in ``terms`` of the heat-source term (kind ``laser_heating``), or None: the
+        #: terms from there on are those a change of the heat sources can change
+        self._heat_term = next((i for i, t in enumerate(self.terms) if t.kind == "laser_heating"),
+                               None)
 
     def term(self, kind: str):
         """The term of ``kind`` (``sph_server.terms.KINDS``), or None when it is off."""
@@ -276,8 +289,13 @@ class Simulation(ArraysMixin, StepMixin):
         self._connect_terms()
         self._rates_valid = False
 
-    def set_heat_source(self, q_source) -> None:
-        """Set the external heating ``q_source : (n,) float64 W/kg`` (held until changed)."""
+    def set_heat_source(self, q_source, keep_rates: bool = False) -> None:
+        """Set the external heating ``q_source : (n,) float64 W/kg`` (held until changed).
+
+        ``keep_rates`` (with ``[solver] reuse_rates``): the rates in hand stay and only the
+        heat source's part of them is replaced before the next step
+        (:meth:`_replace_heat_sources`), where they allow it; otherwise (and by default)
+        every rate is evaluated again."""
         if not self.has_thermal:
             raise SolverError("external heating needs a thermal state: give the scene a material")
         q = np.asarray(q_source, dtype=np.float64)
@@ -287,7 +305,10 @@ class Simulation(ArraysMixin, StepMixin):
             raise ValueError("q_source contains non-finite values")
         self.particles.q_source[:] = q
         self.heat_source_on = True
-        self._rates_valid = False
+        if keep_rates and self._can_replace_heat_sources():
+            self._heat_pending = True
+        else:
+            self._rates_valid = False
 
     @_with_ghost_rows
     def refresh(self) -> None:
@@ -356,6 +377,8 @@ class Simulation(ArraysMixin, StepMixin):
             term.before_rebuild(self)
         if self.ghosts is not None:
             self._clear_ghosts()
+            if self.reuse_rates:
+                self._fold_back_rates()
             self.ghosts.fold_back(self._real)
         p = self._real
         self._allocate()
@@ -381,6 +404,33 @@ class Simulation(ArraysMixin, StepMixin):
         self.stats.neighbour_builds += 1
         self._update_masks()
         self._geometry_valid = False  # conduction geometry: every row on the new list
+
+    def _fold_back_rates(self):
+        """``reuse_rates``: before ``SymmetryGhosts.fold_back`` reflects the real particles
+        that drifted across a plane (x_a, v_a negated), negate a_a of those rows too: the
+        reflected particle's neighbourhood is the mirror image of the one its rates were
+        evaluated in (the full body is symmetric), so its rates are the mirrored ones
+        (drho, dh are scalars: unchanged)."""
+        a = getattr(self, "a", None)
+        n = self._real.n
+        if a is None or a.shape[0] < n:
+            return
+        x = self._real.x
+        for ax in self.ghosts.axes:
+            crossed = np.flatnonzero(x[:n, ax] < 0.0)
+            if crossed.size:
+                a[crossed, ax] = -a[crossed, ax]
+
+    def _mirror_rates(self):
+        """The symmetry ghosts' rows of the rates in hand from their sources' (as every
+        evaluation ends: ``_evaluate``), after a build that rebuilt the ghost set."""
+        gh = self.ghosts
+        if gh is None:
+            return
+        gh.copy_vector(self.a)
+        gh.copy_scalar(self.drho)
+        if self.has_thermal:
+            gh.copy_scalar(self.dh)
 
     @property
     def source_epoch(self) -> int:
@@ -480,13 +530,73 @@ class Simulation(ArraysMixin, StepMixin):
         if self.has_thermal:
             dh[:] = 0.0
         r = Rates(a, drho, dh if self.has_thermal else None, dS, fast)
-        for term in self.terms:
+        keep = self._heat_term if self.reuse_rates and self.has_thermal else None
+        for i, term in enumerate(self.terms):
+            if i == keep:
+                self._keep_pre_heat(a, drho, dh)
             term.add_rates(self, r)
         if gh is not None:  # ghosts move and heat exactly as their mirrored sources
             gh.copy_vector(a)
             gh.copy_scalar(drho)
             if self.has_thermal:
                 gh.copy_scalar(dh)
+
+    def _keep_pre_heat(self, a, drho, dh):
+        """``reuse_rates``: keep the rates as they stand before the heat-source term adds
+        (for :meth:`_replace_heat_sources`), with the array they are evaluated into."""
+        pre = self._pre_heat
+        if pre is None or pre["a"].shape != a.shape:
+            pre = self._pre_heat = {"a": np.empty_like(a), "drho": np.empty_like(drho),
+                                    "dh": np.empty_like(dh)}
+        np.copyto(pre["a"], a)
+        np.copyto(pre["drho"], drho)
+        np.copyto(pre["dh"], dh)
+        pre["into"] = a
+        pre["builds"] = self.stats.neighbour_builds
+
+    def _can_replace_heat_sources(self) -> bool:
+        """The rates in hand are valid and were evaluated (into ``self.a``, at this build and
+        row order) with the state before the heat-source term kept."""
+        pre = self._pre_heat
+        return (self.reuse_rates and self._rates_valid and pre is not None
+                and pre["into"] is self.a and pre["a"].shape == self.a.shape
+                and pre["builds"] == self.stats.neighbour_builds)
+
+    @_with_ghost_rows
+    def _replace_heat_sources(self):
+        """The rates after a change of the heat sources alone (``reuse_rates``): the rates
+        kept before the heat-source term at the last evaluation (:meth:`_keep_pre_heat`), then
+        the heat-source term and every term after it in the evaluation order again
+        (``Term.replay_rates``: the recoil reads dh, so it is evaluated again; surface tension
+        reads neither q nor dh and adds its last acceleration), the ghosts' rows mirrored —
+        an evaluation of the terms from the heat source on, on the kept part of the others.
+
+        At the state of the last evaluation this is that evaluation with the new sources bit
+        for bit (the same additions in the same order; ``tests/sph/test_reuse_rates.py``).
+        In a run the state has moved on from the predicted state of the last evaluation to
+        the corrected one (v, rho, h): the heat source is added to the kept rates of the
+        predicted state, and the recoil is evaluated from that dh at the corrected h."""
+        if not self._can_replace_heat_sources():
+            self._evaluate(self.a, self.drho, self.dh, self.dS)
+            return
+        p = self.particles
+        gh = self.ghosts
+        if gh is not None:
+            gh.refresh(self._real, (self.mobile, self.heat_free))
+        if self._T_each_eval:
+            self._thermal(p.h)
+        pre = self._pre_heat
+        a, drho, dh = self.a, self.drho, self.dh
+        np.copyto(a, pre["a"])
+        np.copyto(drho, pre["drho"])
+        np.copyto(dh, pre["dh"])
+        r = Rates(a, drho, dh, self.dS, True)
+        for term in self.terms[self._heat_term:]:
+            term.replay_rates(self, r)
+        if gh is not None:
+            gh.copy_vector(a)
+            gh.copy_scalar(drho)
+            gh.copy_scalar(dh)
 
 
     def advance(self, t_limit: float = math.inf) -> float:

@@ -129,6 +129,10 @@ class StepMixin:
         if not self._rates_valid:
             self._evaluate(self.a, self.drho, self.dh, self.dS)
             self._rates_valid = True
+            self._heat_pending = False
+        elif self._heat_pending:  # reuse_rates: only the heat sources changed
+            self._replace_heat_sources()
+            self._heat_pending = False
         limits = self.time_step_limits()
         if self.multirate:  # the speed that set the solid's step, for its substep count
             self._vmax_step = max_speed_accel(self.particles.v, self.a, self.moving)[0]
@@ -145,7 +149,12 @@ class StepMixin:
                               f"solver.dt_min = {self.scene.solver.dt_min:.3e} s")
         if self._list_expires(dt):
             self._rebuild_neighbours()
-            self._evaluate(self.a, self.drho, self.dh, self.dS)  # same state, new order
+            if self.reuse_rates:
+                # the rates in hand go on in the new order (the build permuted them with the
+                # particles, _apply_order; folded-back rows mirrored): the ghosts' rows
+                self._mirror_rates()
+            else:
+                self._evaluate(self.a, self.drho, self.dh, self.dS)  # same state, new order
         if self.neighbour_check == "pairs":
             # the sources' follow keeps the old build cadence (source_epoch)
             if self._follow_bound + self._motion_bound(dt) > SKIN_STEP_FRACTION * self.skin:

@@ -15,6 +15,11 @@ The protocol (:class:`Term`; :class:`TermBase` gives the no-op defaults):
   ``r.dS (n, dim, dim) Pa/s``; called at every rate evaluation in the order of ``KINDS``
   (the order is part of the arithmetic: results are bit for bit only in this order). The
   rates are zero when the first term is called.
+* ``replay_rates(sim, r)`` — with ``[solver] reuse_rates``, after the heat sources alone
+  changed: add this term's rates again on top of the rates kept before the heat-source term
+  (``Simulation._replace_heat_sources``; called for the heat-source term and every term
+  after it). Default: ``add_rates``; a term that reads neither the heat sources nor dh may
+  add what its last ``add_rates`` added.
 * ``dt_limits(sim) -> {name: s}`` — the term's time-step limits.
 * ``after_step(sim)`` — after every accepted step, in the order of ``KINDS`` (phase
   change, deletion, redeposit, bookkeeping); ``book_step(sim, dt)`` before it, while the
@@ -73,6 +78,7 @@ class Term(Protocol):
     reads_temperature: ClassVar[bool]
 
     def add_rates(self, sim, r: Rates) -> None: ...
+    def replay_rates(self, sim, r: Rates) -> None: ...
     def dt_limits(self, sim) -> dict: ...
     def book_step(self, sim, dt: float) -> None: ...
     def after_step(self, sim) -> None: ...
@@ -90,6 +96,9 @@ class TermBase:
 
     def add_rates(self, sim, r: Rates) -> None:
         return None
+
+    def replay_rates(self, sim, r: Rates) -> None:
+        self.add_rates(sim, r)
 
     def dt_limits(self, sim) -> dict:
         return {}

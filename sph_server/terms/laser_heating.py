@@ -168,7 +168,9 @@ class LaserHeating(HeldHeatSource):
             cent, areas, intensity = self.sources
             q = np.zeros(sim.particles.n)
             self._deposit(sim, cent, areas, intensity, q)
-            sim.set_heat_source(q)
+            # only the sources changed: with [solver] reuse_rates their part of the rates is
+            # replaced, the rest kept (Simulation._replace_heat_sources)
+            sim.set_heat_source(q, keep_rates=True)
         self._builds = sim.source_epoch
 
 

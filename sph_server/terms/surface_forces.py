@@ -64,6 +64,14 @@ class SurfaceTension(SurfaceTensionCSF, TermBase):
     def add_rates(self, sim, r):
         r.a += self.compute(sim)
 
+    def replay_rates(self, sim, r):
+        """The last acceleration again (it reads neither the heat sources nor dh: x, m, rho,
+        T and the liquid mask, all as at that evaluation when only the sources changed)."""
+        if self.accel.shape == r.a.shape:
+            r.a += self.accel
+        else:
+            r.a += self.compute(sim)
+
     def dt_limits(self, sim):
         return {self.name: float(self.dt_limit(sim))}
 
