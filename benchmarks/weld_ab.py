@@ -30,8 +30,8 @@ Switches:
 across the last build of a block, of n rows) after every block with a build.
 
 ``--sequential``: the window once with the old value and once, from the same checkpoint, with
-the new one (back to back in one process), and the two final states compared bit for bit
-(``bit_for_bit``, ``arrays_that_differ``). ``--only-new``: every block with the new value
+the new one (back to back in one process; ``--new-first``: the new one first), and the two
+final states compared bit for bit (``bit_for_bit``, ``arrays_that_differ``). ``--only-new``: every block with the new value
 (with ``--profile``, a profile of the new code alone).
 
 Alternating blocks hold different builds and evaluations (the state decides them), so over a
@@ -234,6 +234,9 @@ def main(argv=None) -> int:
                     help="instead of alternating blocks: the window with the old value, then "
                          "again from the checkpoint with the new one, and their final states "
                          "compared bit for bit")
+    ap.add_argument("--new-first", action="store_true",
+                    help="with --sequential: the window with the new value first, then the old "
+                         "(the order's share in the difference)")
     ap.add_argument("--only-new", action="store_true",
                     help="every block with the new value (a profile of the new code alone)")
     ap.add_argument("--json", help="write the numbers here")
@@ -260,13 +263,16 @@ def main(argv=None) -> int:
             _resumed_window(warm, tmp / "warm", lambda k: old, None)
             res["warm_block_s"] = args.block
         if args.sequential:
-            tot_old, _, sim_old, t0 = _resumed_window(args, tmp / "old", lambda k: old, prof)
-            state_old = {k: v.copy() for k, v in sim_old.state().items()}
-            res["state_old"] = _state_summary(sim_old)
-            del sim_old
-            tot_new, carried, sim, _ = _resumed_window(args, tmp / "new", lambda k: new, prof)
-            state_new = sim.state()
-            res["state_new"] = _state_summary(sim)
+            runs = {}
+            for value in ((new, old) if args.new_first else (old, new)):
+                tot_v, carried_v, sim_v, t0 = _resumed_window(args, tmp / str(value),
+                                                              lambda k, v=value: v, prof)
+                runs[value] = (tot_v, carried_v, {k: v.copy() for k, v in sim_v.state().items()},
+                               _state_summary(sim_v), sim_v if value == new else None)
+                del sim_v  # the old run's simulation is not kept
+            tot_old, _, state_old, res["state_old"], _ = runs[old]
+            tot_new, carried, state_new, res["state_new"], sim = runs[new]
+            res["order"] = "new first" if args.new_first else "old first"
             differ = [k for k in set(state_old) | set(state_new)
                       if k not in state_old or k not in state_new
                       or not _same(state_old[k], state_new[k])]
