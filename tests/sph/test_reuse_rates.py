@@ -10,6 +10,7 @@ import pytest
 from sph_server.base.scene import SceneError, scene_from_dict
 from sph_server.heat.enthalpy import H_EV0
 from sph_server.solver.arrays import _with_ghost_rows
+from sph_server.solver import simulation
 from sph_server.solver.simulation import Simulation
 
 #: a pair sum of <= ~150 terms in another order moves by <= ~150 eps sum|terms|; with
@@ -66,16 +67,19 @@ def _fresh(sim):
     return out
 
 
-def test_carried_rates_are_a_fresh_evaluation_after_a_build():
+def test_carried_rates_are_a_fresh_evaluation_after_a_build(monkeypatch):
     sim, rng = _weld_like()
     p = sim.particles
     n = sim.n_real
     melt = sim.mobile[:n].view(bool)
-    # a melt particle 10 um from the plane x = 0 at a build ...
+    # a melt particle 10 um from the plane x = 0 at a build in a shuffled row order (the
+    # next build's cell order then moves every row) ...
     i = int(np.flatnonzero(melt & (p.x[:n, 0] < 3e-5))[0])
     p.x[i, 0] = 1e-5
     sim.refresh()
+    monkeypatch.setattr(simulation, "cell_order", lambda x, radius: rng.permutation(x.shape[0]))
     sim.refresh_neighbours()
+    monkeypatch.undo()
     i = int(np.flatnonzero(p.x[:n, 0] == 1e-5)[0])
     # ... the melt moves (< skin/4 each: the list holds every pair within 2h) and that
     # particle drifts across the plane; the rates evaluated there, in the build's order
@@ -91,7 +95,8 @@ def test_carried_rates_are_a_fresh_evaluation_after_a_build():
     sim._mirror_rates()
     carried = sim.a.copy(), sim.drho.copy(), sim.dh.copy()
     pa = sim.with_ghosts()
-    assert not np.array_equal(pa.x[:n], x_before), "the build kept the order: nothing tested"
+    moved_rows = np.count_nonzero(np.any(pa.x[:n] != x_before, axis=1))
+    assert moved_rows > 0.9 * n, f"the build moved {moved_rows} of {n} rows"
     assert pa.n > n, "no ghosts"
     fresh = _fresh(sim)
     for name, c, f in zip(("a", "drho", "dh"), carried, fresh):
