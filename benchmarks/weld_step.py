@@ -26,7 +26,7 @@ Usage::
 
     python benchmarks/weld_step.py [--scene scenes/quick_spot_weld.toml] [--end 1e-4]
         [--warm 2.5e-5] [--bare-steps 200] [--threads 1] [--profile] [--resume RUN_FOLDER]
-        [--norm-pass]
+        [--norm-pass] [--neighbour-check pairs] [--reuse-rates]
 
 ``--resume`` starts from a run folder's checkpoint (copied; the run itself is not touched) and
 measures from there to ``--end``: the late, fast-moving melt of a long run rather than its
@@ -34,6 +34,9 @@ first 25 µs. With a cold numba cache (a fresh tree) the kernels are then compil
 measured steps (their first call): run it once before, or pass a ``--warm`` past the
 checkpoint's time. ``--norm-pass``: the
 normalisation after a build in a pass of its own (``Conduction.norm_in_pairs = False``).
+``--neighbour-check`` and ``--reuse-rates`` set ``[solver] neighbour_check`` and
+``reuse_rates = true`` in the scene copy; ``heat_replacements`` counts the partial evaluations
+of the latter (``Simulation._replace_heat_sources``), not in ``evaluations_per_step``.
 """
 
 from __future__ import annotations

@@ -115,6 +115,13 @@ class StepMixin:
         A step whose state turns non-finite is undone and retried with half the dt, up
         to ``solver.max_retries`` times; then :class:`SolverError` names the field and
         the governing limit.
+
+        The step starts from the rates kept from the last one (evaluated at its predicted
+        state) unless something made them invalid; a neighbour build here evaluates them
+        again at the state now, in the new order, and so does a re-deposit of the heat
+        sources at the next step — with ``[solver] reuse_rates`` the kept rates go on
+        through the build (``Simulation._mirror_rates``) and a re-deposit replaces only
+        the heat sources' part (``Simulation._replace_heat_sources``).
         """
         if self.particles.n != self._n_alloc:
             self._allocate()
