@@ -201,3 +201,48 @@ def test_reuse_rates_key_is_checked():
                          "material": "iron", "physics": {"solid": "elastic", "fluid": False},
                          "solver": {"dx": 5e-5, "reuse_rates": True},
                          "box": [{"kind": "solid", "lower": [0, 0, 0], "upper": [1e-4] * 3}]})
+
+
+@pytest.mark.slow
+def test_coupled_quarter_weld_resumes_bit_for_bit(tmp_path):
+    """The tiny quarter spot weld with reuse_rates, through the runner's exchange loop: run to
+    0.2 ms, and to 0.1 ms then resumed from that checkpoint to 0.2 ms: the same final state
+    bit for bit (each window starts with a full evaluation; builds and re-deposits between)."""
+    from pathlib import Path
+
+    from sph_server.base.scene import load_scene
+    from sph_server.run.output import read_checkpoint
+    from sph_server.run.runner import CoupledRun
+    from tests.direct_exchange import DirectExchange
+
+    src = (Path(__file__).resolve().parents[2] / "tests/data/tiny_spot_weld_quarter.toml").read_text()
+    text = (src.replace("[solver]\n", "[solver]\nreuse_rates = true\n")
+               .replace("interval = 1.0e-4\n", "interval = 1.0e-4\ncheckpoint_interval = 1.0e-4\n", 1)
+               .replace("exchange_interval_s = 1.0e-4", "exchange_interval_s = 2.5e-5"))
+    assert "reuse_rates = true" in text and "checkpoint_interval" in text
+    full, part = tmp_path / "full.toml", tmp_path / "part.toml"
+    full.write_text(text)
+    part.write_text(text.replace("end_time = 2.0e-4", "end_time = 1.0e-4"))
+    counts = {"replaced": 0}
+
+    def run(scene_path, out, resume=False):
+        r = CoupledRun(load_scene(scene_path), out, resume=resume)
+        replace = r.sim._replace_heat_sources
+
+        def counted():
+            counts["replaced"] += 1
+            return replace()
+
+        r.sim._replace_heat_sources = counted
+        r.run(DirectExchange(r), None)
+        return r.sim
+
+    a = run(full, tmp_path / "a")
+    assert a.reuse_rates and a.stats.neighbour_builds > 2 and counts["replaced"] > 0, counts
+    run(part, tmp_path / "b")
+    run(full, tmp_path / "b", resume=True)
+    sa, _ = read_checkpoint(tmp_path / "a" / "checkpoint.npz")
+    sb, _ = read_checkpoint(tmp_path / "b" / "checkpoint.npz")
+    assert sa.keys() == sb.keys()
+    for key in sa:
+        assert np.array_equal(sa[key], sb[key]), key
