@@ -22,10 +22,16 @@ For each run folder (written by ``keyhole run``) the tool prints:
 * bulk matter: a matter particle with at least 4 others within 1.5 dx (one on a flat face of
   a cubic lattice has 13; a drop flying in the keyhole or lying on its wall has fewer);
 * the floor film: in the column r < 1.5 dx about the beam axis, the topmost bulk particle is
-  the keyhole's floor; the column is cut into layers of height dx
-  downward from it, a layer is liquid where at least half its particles are, and the floor film
+  the keyhole's floor; its own vertical line (particles within 0.75 dx sideways) is cut into
+  layers of height dx downward from it, a layer is liquid where at least half its particles are, and the floor film
   is the number n of consecutive liquid layers from the top (n dx in µm);
-* the wall film, per slab of height ``--slab`` (default 100 µm) from z = 0 down to the floor:
+* the front film: the drilling front is the deepest bulk particle within 300 µm of the axis
+  with no matter above it (none at dz in (0.3, 1.6) dx within 0.8 dx sideways); its depth is
+  the deepest surface's, off the axis where the keyhole bends, and under a liquid bridge or
+  drop that closes the axial column; the front film counts liquid layers downward from it on
+  its own line, as the floor film does (the thermal layer delta lies
+  ahead of this front);
+* the wall film, per slab of height ``--slab`` (default 100 µm) from z = 0 down to the front:
   r_hole = the smallest distance of a bulk particle from the axis in the slab; the shells
   r_hole + [k dx, (k+1) dx) are liquid where at least half their particles are, and the film
   is the number of consecutive liquid shells from the wall (in dx and µm); t_V is the same
@@ -55,6 +61,7 @@ from scipy.spatial import cKDTree
 
 KIND_MATTER = 0  # sph_server/base/particles.py
 PHASE_LIQUID = 1
+LINE = 0.75  # a particle's own vertical line: neighbours within LINE dx sideways
 BULK_NEIGHBOURS = 4  # a particle on a flat face of a cubic lattice has 13 within 1.5 dx
 
 
@@ -69,6 +76,8 @@ class FilmState:
     floor_z: float | None  # the keyhole floor on the axis (z of the topmost matter in the column)
     floor_layers: int  # consecutive liquid layers under it
     slabs: list = field(default_factory=list)  # (z_mid, r_hole, layers, t_V, n_liquid_in_reach)
+    front: tuple | None = None  # (x, y, z) of the deepest particle open above (the front)
+    front_layers: int = 0  # consecutive liquid layers under it
 
     def mean_wall_layers(self) -> float | None:
         """The mean of the wall film in layers over the slabs (None where no slab)."""
@@ -96,14 +105,15 @@ def consecutive_liquid(coord, liquid, start, width, n_max) -> int:
 
 
 def film_of_state(x, phase, kind, dx, t=0.0, *, full_factor=4, slab=100e-6, reach=250e-6,
-                  axis=(0.0, 0.0), angle=math.pi / 2, z_top=0.0, z_bottom=None) -> FilmState:
+                  axis=(0.0, 0.0), angle=math.pi / 2, z_top=0.0, z_bottom=None,
+                  front_radius=300e-6) -> FilmState:
     """The melt film of one particle state.
 
     x : (n, 3) float64, m; phase, kind : (n,) int; dx : float, m (the particle spacing);
     full_factor : the full body over the simulated part; slab, reach : m; axis : (x, y) of the
     beam axis, m; angle : the angle about the axis the simulated part spans (pi/2 on a quarter
     plate); z_top : the plate's surface, m; z_bottom : the lowest z to look at (default: the
-    lowest matter particle)."""
+    lowest matter particle); front_radius : m, how far from the axis the front is looked for."""
     matter = kind == KIND_MATTER
     liquid = matter & (phase == PHASE_LIQUID)
     n_l = int(np.count_nonzero(liquid))
@@ -124,17 +134,39 @@ def film_of_state(x, phase, kind, dx, t=0.0, *, full_factor=4, slab=100e-6, reac
     col = inside & (r < 1.5 * dx)
     floor_z, floor_layers = None, 0
     if (col & bulk).any():
-        floor_z = float(z[col & bulk].max())
-        # a layer is centred on particles: the first spans floor_z +- dx/2
-        floor_layers = consecutive_liquid(floor_z + 0.5 * dx - z[col], liquid[col], 0.0, dx,
+        i = np.flatnonzero(col & bulk)[np.argmax(z[col & bulk])]
+        floor_z = float(z[i])
+        # the floor particle's own line (within 0.75 dx sideways); a layer is centred on
+        # particles: the first spans floor_z +- dx/2
+        line = inside & (np.hypot(x[:, 0] - x[i, 0], x[:, 1] - x[i, 1]) < LINE * dx) & (
+            z <= floor_z + 0.5 * dx)
+        floor_layers = consecutive_liquid(floor_z + 0.5 * dx - z[line], liquid[line], 0.0, dx,
                                           10**6)
 
     state = FilmState(t, dx, n_l, n_l * dx**3 * full_factor, floor_z, floor_layers)
-    if floor_z is None:
+    # the front: the deepest bulk particle within front_radius of the axis with no matter
+    # above it (nothing at dz in (0.3, 1.6) dx within 0.8 dx sideways), then layers downward
+    # on its own line
+    cand = np.flatnonzero(bulk & (r < front_radius))
+    if len(cand):
+        tree_all = cKDTree(x[inside])
+        xin = x[inside]
+        for i in cand[np.argsort(z[cand])]:
+            near = xin[tree_all.query_ball_point(x[i], 1.6 * dx)]
+            dz = near[:, 2] - z[i]
+            side = np.hypot(near[:, 0] - x[i, 0], near[:, 1] - x[i, 1])
+            if not np.any((dz > 0.3 * dx) & (side < 0.8 * dx)):
+                state.front = (float(x[i, 0]), float(x[i, 1]), float(z[i]))
+                c = inside & (np.hypot(x[:, 0] - x[i, 0], x[:, 1] - x[i, 1]) < LINE * dx) & (
+                    z <= z[i] + 0.5 * dx)
+                state.front_layers = consecutive_liquid(z[i] + 0.5 * dx - z[c], liquid[c], 0.0,
+                                                        dx, 10**6)
+                break
+    if state.front is None:
         return state
-    # the wall: slabs from the surface down to the floor (not the floor's own slab)
+    # the wall: slabs from the surface down to the front (not the front's own slab)
     z_hi = z_top
-    while z_hi - slab >= max(floor_z, z_low) - 1e-12:
+    while z_hi - slab >= max(state.front[2], z_low) - 1e-12:
         s = inside & (z <= z_hi) & (z > z_hi - slab)
         z_hi -= slab
         if not s.any():
@@ -246,8 +278,11 @@ def report(folder, *, frames=False, profile=False, slab=100e-6, reach=250e-6, ax
         wall = ("no wall slab" if wl is None else
                 f"wall film (mean of {len(st.slabs)} slabs) {wl:.2f} dx = {wl * dx * 1e6:.0f} um,"
                 f" t_V {tv * 1e6:.0f} um = {tv / dx:.2f} dx")
+        front = ("no front" if st.front is None else
+                 f"front z {st.front[2] * 1e6:.0f} um at r {math.hypot(*st.front[:2]) * 1e6:.0f}"
+                 f" um: film {st.front_layers} layers = {st.front_layers * dx * 1e6:.0f} um")
         print(f"   t = {st.t * 1e3:.3f} ms: liquid {st.n_liquid} particles, melt volume "
-              f"{st.melt_volume * 1e9:.4f} mm^3 (full body); {floor}; {wall}", file=out)
+              f"{st.melt_volume * 1e9:.4f} mm^3 (full body); {front}; {floor}; {wall}", file=out)
         if profile:
             for zm, rh, n, tv_s, nl in st.slabs:
                 print(f"      z {zm * 1e6:6.0f} um  r_hole {rh * 1e6:4.0f} um  film {n} dx ="
@@ -255,7 +290,9 @@ def report(folder, *, frames=False, profile=False, slab=100e-6, reach=250e-6, ax
                       f" {nl}", file=out)
     last = states[-1]
     res.update(n_liquid=last.n_liquid, melt_mm3=last.melt_volume * 1e9,
-               floor_layers=last.floor_layers, wall_layers=last.mean_wall_layers(),
+               floor_layers=last.floor_layers, front_layers=last.front_layers,
+               front_z_um=None if last.front is None else last.front[2] * 1e6,
+               wall_layers=last.mean_wall_layers(),
                wall_tv_um=None if last.mean_wall_tv() is None else last.mean_wall_tv() * 1e6)
     return res
 

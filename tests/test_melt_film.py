@@ -45,6 +45,10 @@ def test_film_thickness_of_a_lined_keyhole(drop):
     # the floor: the topmost particle layer under the keyhole is at z = -D - dx/2
     assert st.floor_z == pytest.approx(-D - 0.5 * DX, abs=1e-9)
     assert st.floor_layers == FLOOR_LAYERS
+    # the front: the deepest particle open above is one of the floor's, 2 liquid layers deep
+    assert st.front[2] == pytest.approx(-D - 0.5 * DX, abs=1e-9)
+    assert math.hypot(*st.front[:2]) < R
+    assert st.front_layers == FLOOR_LAYERS
     # five 100 um slabs from z = 0 to -D, each lined with exactly 3 liquid shells
     assert len(st.slabs) == 5
     for _, r_hole, layers, t_v, _ in st.slabs:
@@ -61,7 +65,7 @@ def test_film_thickness_of_a_lined_keyhole(drop):
 def test_a_dry_keyhole_has_no_film():
     x, phase, kind = plate(wall_layers=0, floor_layers=0)
     st = film_of_state(x, phase, kind, DX)
-    assert st.floor_layers == 0 and st.n_liquid == 0
+    assert st.floor_layers == 0 and st.front_layers == 0 and st.n_liquid == 0
     assert all(s[2] == 0 and s[3] == 0.0 for s in st.slabs)
 
 
