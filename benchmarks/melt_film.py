@@ -26,7 +26,7 @@ For each run folder (written by ``keyhole run``) the tool prints:
   layers of height dx downward from it, a layer is liquid where at least half its particles are, and the floor film
   is the number n of consecutive liquid layers from the top (n dx in µm);
 * the front film: the drilling front is the deepest bulk particle within 300 µm of the axis
-  with no matter above it (none at dz in (0.3, 1.6) dx within 0.8 dx sideways); its depth is
+  with no matter above it (none at dz in (0.5, 3) dx within 0.5 dx sideways); its depth is
   the deepest surface's, off the axis where the keyhole bends, and under a liquid bridge or
   drop that closes the axial column; the front film counts liquid layers downward from it on
   its own line, as the floor film does (the thermal layer delta lies
@@ -145,17 +145,18 @@ def film_of_state(x, phase, kind, dx, t=0.0, *, full_factor=4, slab=100e-6, reac
 
     state = FilmState(t, dx, n_l, n_l * dx**3 * full_factor, floor_z, floor_layers)
     # the front: the deepest bulk particle within front_radius of the axis with no matter
-    # above it (nothing at dz in (0.3, 1.6) dx within 0.8 dx sideways), then layers downward
+    # above it (nothing at dz in (0.5, 3) dx within 0.5 dx sideways: on a rough, sloping
+    # liquid floor a neighbour half a spacing up the slope is not above it), then layers downward
     # on its own line
     cand = np.flatnonzero(bulk & (r < front_radius))
     if len(cand):
         tree_all = cKDTree(x[inside])
         xin = x[inside]
         for i in cand[np.argsort(z[cand])]:
-            near = xin[tree_all.query_ball_point(x[i], 1.6 * dx)]
+            near = xin[tree_all.query_ball_point(x[i], 3.0 * dx)]
             dz = near[:, 2] - z[i]
             side = np.hypot(near[:, 0] - x[i, 0], near[:, 1] - x[i, 1])
-            if not np.any((dz > 0.3 * dx) & (side < 0.8 * dx)):
+            if not np.any((dz > 0.5 * dx) & (side < 0.5 * dx)):
                 state.front = (float(x[i, 0]), float(x[i, 1]), float(z[i]))
                 c = inside & (np.hypot(x[:, 0] - x[i, 0], x[:, 1] - x[i, 1]) < LINE * dx) & (
                     z <= z[i] + 0.5 * dx)
