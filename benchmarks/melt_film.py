@@ -7,8 +7,8 @@
 (docs/results.md, "The melt film at the drilling front", issue 11 item 5.) A drilling front
 moving at v into a melt of diffusivity alpha_l = k_l / (rho_l c_l) carries a thermal layer of
 thickness delta = alpha_l / v ahead of it (the steady 1-D advection-diffusion profile
-T - T_inf ∝ exp(-v s / alpha), Carslaw & Jaeger 1959 §15.1; for a keyhole front e.g.
-Semak & Matsunawa, J. Phys. D 30 (1997) 2541). The melt film between the keyhole and the solid
+T - T_inf ∝ exp(-v s / alpha) of a front moving at v, s the distance ahead of it; for a
+keyhole front e.g. Semak & Matsunawa, J. Phys. D 30 (1997) 2541). The melt film between the keyhole and the solid
 is of that order. A particle model resolves it only where delta spans several spacings dx.
 For each run folder (written by ``keyhole run``) the tool prints:
 
