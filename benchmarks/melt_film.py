@@ -8,9 +8,9 @@
 moving at v into a melt of diffusivity alpha_l = k_l / (rho_l c_l) carries a thermal layer of
 thickness delta = alpha_l / v ahead of it (the steady 1-D advection-diffusion profile
 T - T_inf ∝ exp(-v s / alpha) of a front moving at v, s the distance ahead of it; for a
-keyhole front e.g. Semak & Matsunawa, J. Phys. D 30 (1997) 2541). The melt film between the keyhole and the solid
-is of that order. A particle model resolves it only where delta spans several spacings dx.
-For each run folder (written by ``keyhole run``) the tool prints:
+keyhole front e.g. Semak & Matsunawa, J. Phys. D 30 (1997) 2541). The melt film between
+the keyhole and the solid is of that order. A particle model resolves it only where delta
+spans several spacings dx. For each run folder (written by ``keyhole run``) the tool prints:
 
 * the liquid: the number N_l of matter particles with phase = liquid in the state, and the
   melt volume N_l dx^3 x (full-body factor, 4 on the quarter plate; nominal particle volume);
@@ -23,21 +23,21 @@ For each run folder (written by ``keyhole run``) the tool prints:
   a cubic lattice has 13; a drop flying in the keyhole or lying on its wall has fewer);
 * the floor film: in the column r < 1.5 dx about the beam axis, the topmost bulk particle is
   the keyhole's floor; its own vertical line (particles within 0.75 dx sideways) is cut into
-  layers of height dx downward from it, a layer is liquid where at least half its particles are, and the floor film
-  is the number n of consecutive liquid layers from the top (n dx in µm);
+  layers of height dx downward from it (the first centred on it), a layer is liquid where at
+  least half its particles are, and the floor film is the number n of consecutive liquid
+  layers from the top (n dx in µm);
 * the front film: the drilling front is the deepest bulk particle within 300 µm of the axis
-  with no matter above it (none at dz in (0.5, 3) dx within 0.5 dx sideways); its depth is
-  the deepest surface's, off the axis where the keyhole bends, and under a liquid bridge or
-  drop that closes the axial column; the front film counts liquid layers downward from it on
-  its own line, as the floor film does (the thermal layer delta lies
-  ahead of this front);
+  with no matter above it (none at dz in (0.5, 3) dx within 0.5 dx sideways). It is found
+  where the floor is not: off the axis where the keyhole bends, and below a liquid bridge or
+  drop that closes the axial column. The front film counts liquid layers downward from it on
+  its own line, as the floor film does; the thermal layer delta lies ahead of this front;
 * the wall film, per slab of height ``--slab`` (default 100 µm) from z = 0 down to the front:
   r_hole = the smallest distance of a bulk particle from the axis in the slab; the shells
-  r_hole + [k dx, (k+1) dx) are liquid where at least half their particles are, and the film
-  is the number of consecutive liquid shells from the wall (in dx and µm); t_V is the same
-  thickness from the liquid volume V_l (N dx^3) within ``--reach`` (default 250 µm) of the wall,
-  the annulus (pi/4) ((r_hole + t_V)^2 - r_hole^2) dz = V_l of a quarter plate (pi -> 2 pi
-  and 4 V_l -> V_l / 1 on a full plate: the angle is that of the simulated part);
+  r_hole + [(k - 1/2) dx, (k + 1/2) dx), k = 0, 1, ..., are liquid where at least half their
+  particles are, and the film is the number of consecutive liquid shells from the wall (in dx
+  and µm); t_V is the thickness from the liquid volume V_l (N dx^3) within ``--reach``
+  (default 250 µm) of the wall: (phi/2) ((r_hole + t_V)^2 - r_hole^2) dz = V_l, phi the angle
+  about the axis the simulated part spans (pi/2 on the quarter plate, 2 pi / full-body factor);
   the slab table is printed with ``--profile``, its mean film over the slabs always.
 
 The beam axis is x = y = 0 (the quarter plate's symmetry planes; ``--axis X Y`` in m moves it).
@@ -259,7 +259,8 @@ def report(folder, *, frames=False, profile=False, slab=100e-6, reach=250e-6, ax
     res = {"dx_um": dx * 1e6, "alpha_l": alpha}
     if v_mean:
         d_end = v_mean * t_end
-        line = f"   deepest surface {d_end * 1e6:.0f} um at {t_end * 1e3:.3f} ms: v mean {v_mean:.2f} m/s"
+        line = (f"   deepest surface {d_end * 1e6:.0f} um at {t_end * 1e3:.3f} ms:"
+                f" v mean {v_mean:.2f} m/s")
         res.update(depth_um=d_end * 1e6, v_mean=v_mean, v_late=v_late)
         if v_late:
             line += f", late {v_late:.2f} m/s"

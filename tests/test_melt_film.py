@@ -56,7 +56,8 @@ def test_film_thickness_of_a_lined_keyhole(drop):
         assert layers == WALL_LAYERS
         # the liquid volume's annulus: the lattice's particles between R and R + 3 dx fill
         # it to a few per cent; t_V is measured from r_hole (> R), so it is a little short
-        assert t_v == pytest.approx(WALL_LAYERS * DX, rel=0.08)  # 2.88 dx here; 2 or 4 layers: 1.83, 3.96
+        # (2.88 dx here; a film of 2 or 4 layers gives 1.83 or 3.96 dx)
+        assert t_v == pytest.approx(WALL_LAYERS * DX, rel=0.08)
     n_liq = np.count_nonzero(phase == 1)
     assert st.n_liquid == n_liq
     assert st.melt_volume == pytest.approx(4 * n_liq * DX**3)
