@@ -24,6 +24,11 @@ per scene and variant, from ``summary.json`` and the children's CPU time
 ``--support`` sets ``[physics] solid_support`` of the elastic runs (``clamp``, the default, or
 ``contact``: the frictionless contact of ``sph_server.solid.elastic_solid``).
 
+``--conduction-tolerance TAU`` (repeatable; default 0 only) sets ``[solver]
+solid_conduction_tolerance`` of the elastic runs: each mass scaling runs once per TAU, in the
+order given (``elastic_s<s>`` for 0, ``elastic_s<s>_tau<TAU>`` otherwise), and the table gives
+each answer with its difference to the previous row.
+
 ``--rigid-seeds N`` adds N rigid runs with other ray seeds: the table's spread row is the
 Monte-Carlo scatter of each answer.  With ``--mass-scaling`` given several times (``[solver] solid_mass_scaling = s``, default 1)
 the elastic variant runs once per value, after the one rigid run, and a table gives each
@@ -41,7 +46,7 @@ Usage::
 
     python benchmarks/elastic_weld.py [--scene tiny3 --scene quick] [--end 3e-5]
         [--substeps auto] [--mass-scaling 1 --mass-scaling 16] [--out /work/runs/elastic2/bench]
-        [--json FILE]
+        [--conduction-tolerance 0 --conduction-tolerance 0.05] [--json FILE]
 """
 
 from __future__ import annotations
@@ -71,10 +76,10 @@ SCENES = {
 
 
 def scene_text(name: str, end: float, elastic: bool, substeps: str, mass_scaling: float = 1.0,
-               seed: int = 0, support: str = "clamp") -> str:
+               seed: int = 0, support: str = "clamp", tau: float = 0.0) -> str:
     """The TOML of scene ``name`` cut to ``end`` s, rigid or elastic (with ``solid_substeps``,
-    ``solid_mass_scaling`` and ``[physics] solid_support``), its ray tracer's ``[laser] seed``
-    set when not 0."""
+    ``solid_mass_scaling``, ``solid_conduction_tolerance = tau`` when not 0 and ``[physics]
+    solid_support``), its ray tracer's ``[laser] seed`` set when not 0."""
     path, edit = SCENES[name]
     text = (ROOT / path).read_text()
     if edit is not None:
@@ -86,9 +91,11 @@ def scene_text(name: str, end: float, elastic: bool, substeps: str, mass_scaling
         raise SystemExit(f"{path}: no end_time line")
     if elastic:
         sub = substeps if substeps == "auto" else int(substeps)
+        solver = f"solid_substeps = {json.dumps(sub)}\nsolid_mass_scaling = {float(mass_scaling)!r}"
+        if tau:
+            solver += f"\nsolid_conduction_tolerance = {float(tau)!r}"
         for section, line in (("physics", f'solid = "elastic"\nsolid_support = "{support}"'),
-                              ("solver", f"solid_substeps = {json.dumps(sub)}\n"
-                                         f"solid_mass_scaling = {float(mass_scaling)!r}")):
+                              ("solver", solver)):
             text, n = re.subn(rf"(?m)^\[{section}\]\s*$", f"[{section}]\n{line}", text)
             if n != 1:
                 raise SystemExit(f"{path}: needs one [{section}] section")
@@ -171,9 +178,14 @@ ANSWERS = [("depth_m", "depth", 1e6, "um"), ("absorbed_J", "absorbed", 1e3, "mJ"
            ("matter_below_wall_top", "matter below the wall's top", 1.0, "particles")]
 
 
-def convergence_table(name: str, res: dict, values: list) -> str:
-    """Markdown table of the answers per mass scaling s (differences to the previous s),
-    with the cost ratio to the rigid run."""
+def elastic_variant(s: float, tau: float = 0.0) -> str:
+    """The results' key of the elastic run with mass scaling s and conduction tolerance tau."""
+    return f"elastic_s{s:g}" + (f"_tau{tau:g}" if tau else "")
+
+
+def convergence_table(name: str, res: dict, values: list, taus=(0.0,)) -> str:
+    """Markdown table of the answers per mass scaling s and conduction tolerance tau
+    (differences to the previous row), with the cost ratio to the rigid run."""
     head = "| s | " + " | ".join(f"{h} ({u})" for _, h, _, u in ANSWERS)
     lines = [head + " | substeps mean | rejected | KE/E_el mean | period / thermal time "
              "| CPU elastic/rigid |", "|" + "---|" * (len(ANSWERS) + 6)]
@@ -188,10 +200,11 @@ def convergence_table(name: str, res: dict, values: list) -> str:
                      + " | ".join(f"{(max(r[k] for r in runs) - min(r[k] for r in runs)) * sc:.2g}"
                                   for k, _, sc, _ in ANSWERS) + " | — | — | — | — | — |")
     prev = None
-    for s in values:
-        r = res.get(f"elastic_s{s:g}", {})
+    for s, tau in ((s, tau) for s in values for tau in taus):
+        label = f"{s:g}" + (f", tau {tau:g}" if tau else "")
+        r = res.get(elastic_variant(s, tau), {})
         if "cpu_s" not in r:
-            lines.append(f"| {s:g} | failed |")
+            lines.append(f"| {label} | failed |")
             continue
         cells = []
         for k, _, sc, _ in ANSWERS:
@@ -205,7 +218,7 @@ def convergence_table(name: str, res: dict, values: list) -> str:
         t_th = qs.get("thermal_time_s")
         per = f"{qs['lowest_period_s'] / t_th:.3g}" if t_th else "—"
         ratio = r["cpu_s"] / rigid["cpu_s"] if "cpu_s" in rigid else math.nan
-        lines.append(f"| {s:g} | " + " | ".join(cells)
+        lines.append(f"| {label} | " + " | ".join(cells)
                      + f" | {sub['mean']:.1f} | {r['rejected']} | "
                      + (f"{ke:.3g}" if ke is not None else "—") + f" | {per} | {ratio:.2f} |")
         prev = r
@@ -223,6 +236,9 @@ def main(argv=None) -> int:
                     help="[physics] solid_support of the elastic runs (default clamp)")
     ap.add_argument("--rigid-seeds", type=int, default=0,
                     help="more rigid runs with [laser] seed = 1..N: the Monte-Carlo scatter")
+    ap.add_argument("--conduction-tolerance", type=float, action="append", default=None,
+                    help="[solver] solid_conduction_tolerance of the elastic runs (repeatable; "
+                         "default 0)")
     ap.add_argument("--out", default=None, help="folder for the runs (default: a temporary one)")
     ap.add_argument("--json", default=None, help="write the results here")
     args = ap.parse_args(argv)
@@ -232,15 +248,18 @@ def main(argv=None) -> int:
     for s in scalings:
         if not (s > 0 and math.isfinite(s)):
             ap.error(f"--mass-scaling must be a finite number > 0, got {s}")
+    taus = args.conduction_tolerance or [0.0]
     results = {}
     tables = []
     for name in names:
         res = {}
-        variants = ([("rigid", False, 1.0, 0)]
-                    + [(f"rigid_seed{k}", False, 1.0, k) for k in range(1, args.rigid_seeds + 1)]
-                    + [(f"elastic_s{s:g}", True, s, 0) for s in scalings])
-        for variant, elastic, s, seed in variants:
-            text = scene_text(name, args.end, elastic, args.substeps, s, seed, args.support)
+        variants = ([("rigid", False, 1.0, 0, 0.0)]
+                    + [(f"rigid_seed{k}", False, 1.0, k, 0.0)
+                       for k in range(1, args.rigid_seeds + 1)]
+                    + [(elastic_variant(s, tau), True, s, 0, tau) for s in scalings
+                       for tau in taus])
+        for variant, elastic, s, seed, tau in variants:
+            text = scene_text(name, args.end, elastic, args.substeps, s, seed, args.support, tau)
             res[variant] = run_one(text, base / name / variant)
             r = res[variant]
             if "error" in r:
@@ -248,7 +267,7 @@ def main(argv=None) -> int:
                 continue
             sub = r["solid_substeps"]
             sub_s = f"substeps max {sub['max']} mean {sub['mean']:.1f}" if sub else ""
-            print(f"{name:6s} {variant:11s} cpu {r['cpu_s']:8.1f} s  wall {r['wall_s']:7.1f} s  "
+            print(f"{name:6s} {variant:18s} cpu {r['cpu_s']:8.1f} s  wall {r['wall_s']:7.1f} s  "
                   f"steps {r['steps']:6d}  rejected {r['rejected']:5d}  "
                   f"dt_min {r['smallest_dt']:.2e}  {sub_s}", flush=True)
             if elastic and "cpu_s" in res["rigid"]:
@@ -256,10 +275,10 @@ def main(argv=None) -> int:
                 print(f"{name:6s} {variant:11s} elastic / rigid CPU time: {r['ratio_cpu']:.2f}x",
                       flush=True)
         results[name] = res
-        tables.append(convergence_table(name, res, scalings))
+        tables.append(convergence_table(name, res, scalings, taus))
         print(tables[-1], flush=True)
     record = {"end_time": args.end, "substeps": args.substeps, "mass_scaling": scalings,
-              "support": args.support,
+              "support": args.support, "conduction_tolerance": taus,
               "scenes": results, "tables": tables, "load_avg": os.getloadavg(),
               "cpus": os.cpu_count()}
     if args.json:

@@ -266,6 +266,9 @@ def scene_from_dict(doc: dict, path: str = "<dict>") -> Scene:
             err("physics.heat_conduction", "must be true in a scene with [laser]")
     elif sections.get("coupling") is not None:
         err("coupling", "a [coupling] table needs a [laser] table")
+    if sections["solver"].solid_conduction_tolerance > 0.0 and physics.solid != "elastic":
+        err("solver.solid_conduction_tolerance", "acts only on an elastic solid: it needs "
+            "physics.solid = 'elastic' (or 0)")
     domain = sections.get("domain")
     if domain is not None and domain.symmetry:
         _check_symmetry(domain, dim, boxes, physics, sections.get("laser"), err)

@@ -231,6 +231,15 @@ class SolverConfig:
     solid_mass_scaling : float — inertia scaling s > 0 of an elastic solid (default 1: the
         exact dynamics): its inertial density is s rho_s, its waves sqrt(s) slower, its
         statics unchanged (``sph_server.solid.elastic_solid``; ``stability.solid_mass_scaling``).
+    solid_conduction_tolerance : float — tau in [0, 0.25]: the heat conduction of an elastic
+        solid (``[physics] solid = "elastic"``) sees each solid particle at a lagged position
+        and density, which follow the particle only once it has moved more than tau dx or
+        its density changed by more than tau rho since they last did
+        (``sph_server.heat.conduction_cache.follow_lagged``); the conduction geometry
+        (pairs, surface planes, normalisation) of the rows whose support kept its lagged
+        state is then reused as for a rigid plate.  The admitted error is O(tau) relative in
+        each pair's weight (formula there); the sum stays pairwise antisymmetric.  0
+        (default): the exact positions, today's arithmetic bit for bit.
     """
 
     dx: float | None = None
@@ -250,6 +259,7 @@ class SolverConfig:
     conduction: str = "corrected"
     solid_substeps: int | str = 1
     solid_mass_scaling: float = 1.0
+    solid_conduction_tolerance: float = 0.0
 
     def validate(self, err):
         if self.dx is None:
@@ -284,6 +294,10 @@ class SolverConfig:
             err("solid_substeps", f"must be an integer >= 1 or \"auto\", got {sub!r}")
         if not self.solid_mass_scaling > 0:
             err("solid_mass_scaling", f"must be > 0 (1: no scaling), got {self.solid_mass_scaling}")
+        tol = self.solid_conduction_tolerance
+        if not 0.0 <= tol <= 0.25:
+            err("solid_conduction_tolerance", f"must be in [0, 0.25] (a fraction of dx; 0: off), "
+                f"got {tol}")
 
 
 @dataclass(frozen=True)

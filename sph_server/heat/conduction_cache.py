@@ -4,7 +4,33 @@ pairs of the rows that did not (:func:`rigid_pairs`), each computed as the pair 
 it, so a loop that takes them from here sums the same numbers in the same order; and which rows
 of a new neighbour list see, bit for bit and in order, the support a row of the old list saw
 (:func:`same_support`), so that a build carries their geometry over (:func:`rigid_pairs`'
-``carry``)."""
+``carry``).
+
+A moving (elastic) solid: every solid row moves a little at every step, so none of the above
+would hold for it.  With ``[solver] solid_conduction_tolerance = tau > 0`` the conduction
+sees each solid particle at a lagged position and density ``(x~, rho~)`` that follow the
+particle only when it has moved on by more than ``tau dx`` or its density by more than
+``tau rho~`` (:func:`follow_lagged`); every other particle is seen where it is.  The
+conduction term is then exactly the one above evaluated on the lagged configuration (the
+geometry of a row whose support kept its lagged state is carried bit for bit, as a rigid
+row's), with the live densities in each pair's ``m_j / (rho_i rho_j)``
+(:func:`heat_rates_listed`).  Error admitted, against the same sum at the live positions:
+
+* a pair's distance: ``|r~_ij - r_ij| <= 2 tau dx``, so its kernel weight
+  ``F = (1/r) dW/dr`` moves by ``|d ln F/dq| 2 tau dx / h`` relative (``q = r/h``); for
+  Wendland C2 ``F ∝ (1 - q/2)^3``, ``|d ln F/dq| = 1.5/(1 - q/2)``: 2.4 at the nearest
+  neighbour (q = 1/1.3), a relative error <= 3.75 tau there, growing towards the edge of
+  the support where F itself vanishes as ``(1 - q/2)^3``;
+* the volumes ``V_j = m_j / rho~_j`` of the normalisation, the planes and the mirror weights:
+  <= tau relative;
+* pairs within 2h of the lagged positions that the neighbour list (built and checked on the
+  live ones) lacks: their live distance is >= 2h, so ``r~ >= 2h - 2 tau dx``, where
+  ``F / F(0) <= (tau dx / h)^3``;
+
+so each row's conduction rate errs by O(tau) of its own size.  Each pair's weight is a
+function of ``x~_i, x~_j`` and the lagged states of their supports only, the same in row i
+and in row j (r^2 and F bit for bit, the mirror terms to round-off, as without the lag), so
+the sum stays pairwise antisymmetric and ``sum_i m_i dh_i = 0`` to round-off."""
 
 from __future__ import annotations
 
@@ -13,7 +39,7 @@ from numba import njit, prange
 
 from sph_server.base.kernels import kernel_dw_over_r, support_radius2
 from sph_server.base.particles import HEAT_ADIABATIC, HEAT_FREE
-from sph_server.heat.heat_conduction import mirror_depths, mirror_pair
+from sph_server.heat.heat_conduction import HEAT_ETA2, heat_pair, mirror_depths, mirror_pair
 
 #: "every row" for the rows of the normalisation in :func:`rigid_pairs`
 _NO_ROWS = np.zeros(0, dtype=np.int8)
@@ -376,3 +402,102 @@ def _carry_pairs(x, heat_bc, nbr_start, nbr_idx, carry, origin, r2max, write, pa
                 pair_m[p] = -1
             p += 1
             p0 += 1
+
+
+@njit(cache=True)
+def follow_lagged(x, rho, lag_rows, tol_x, tol_rho, x_geo, rho_geo):
+    """The lagged configuration of the conduction (module docstring): a row of ``lag_rows``
+    takes its live x and rho into ``x_geo``, ``rho_geo`` when ``|x_i - x~_i| > tol_x`` or
+    ``|rho_i - rho~_i| > tol_rho rho~_i``; every other row takes them at every call.  Returns
+    the count of ``lag_rows`` rows that followed.
+
+    x, x_geo : (n, dim) float64, m;  rho, rho_geo : (n,) float64, kg/m^3 (``x_geo``,
+    ``rho_geo`` updated);  lag_rows : (n,) int8 — the elastic solid's rows;
+    tol_x : float, m (tau dx);  tol_rho : float (tau)."""
+    n, dim = x.shape
+    tol2 = tol_x * tol_x
+    count = 0
+    for i in range(n):
+        if lag_rows[i] != 0:
+            d2 = 0.0
+            for d in range(dim):
+                dd = x[i, d] - x_geo[i, d]
+                d2 += dd * dd
+            if d2 <= tol2 and abs(rho[i] - rho_geo[i]) <= tol_rho * rho_geo[i]:
+                continue
+            count += 1
+        for d in range(dim):
+            x_geo[i, d] = x[i, d]
+        rho_geo[i] = rho[i]
+    return count
+
+
+@njit(cache=True, parallel=True)
+def heat_rates_listed(x, m, rho, rho_geo, T, k, heat_bc, plane_n, plane_d, norm_c, nbr_start,
+                      nbr_idx, h, kernel, w_norm, pair_use, pair_start, pair_j, pair_F, pair_r2,
+                      pair_m, mirror_f, mirror_F, mirror_r2, out_dh):
+    """dh/dt by conduction of every free row: the conduction sum of
+    :func:`sph_server.fluid.wcsph.fluid_rates` on its own (the same terms in the same order),
+    the rows of ``pair_use`` from their listed pairs (:func:`rigid_pairs`), the others from
+    the neighbour list; with ``rho_geo is rho`` it is that loop's ``out_dh`` bit for bit.
+
+    x : (n, dim) float64, m — the positions the geometry is taken at (the lagged ones);
+    m : (n,) kg;  rho : (n,) kg/m^3 — the densities of each pair's ``m_j / (rho_i rho_j)``;
+    rho_geo : (n,) kg/m^3 — those of the geometry (the mirror weights' spacing);
+    T : (n,) K;  k : (n,) W/(m K);  heat_bc : (n,) int8;  plane_n, plane_d, norm_c, the CSR
+    list, h, kernel, w_norm, the pair lists: as ``fluid_rates``;  out_dh : (n,) W/kg."""
+    n, dim = x.shape
+    eta2_heat = HEAT_ETA2 * h * h
+    r2max = support_radius2(h)
+    mirror = plane_d.shape[0] > 0
+    normalise = norm_c.shape[0] > 0
+    cached = pair_use.shape[0] > 0
+    for i in prange(n):
+        out_dh[i] = 0.0
+        if heat_bc[i] != HEAT_FREE:
+            continue
+        surf_i = mirror and plane_d[i] > 0.0
+        c_i = norm_c[i] if normalise else 1.0
+        rho_i = rho[i]
+        dh = 0.0
+        if cached and pair_use[i] != 0:
+            for kk in range(pair_start[i], pair_start[i + 1]):
+                j = pair_j[kk]
+                qh = heat_pair(m[j], rho_i, rho[j], k[i], k[j], T[i], T[j], pair_F[kk],
+                               pair_r2[kk], eta2_heat)
+                if heat_bc[j] == HEAT_FREE:
+                    q = pair_m[kk]
+                    if q >= 0:
+                        qh += mirror_f[q] * heat_pair(m[j], rho_i, rho[j], k[i], k[j], T[i],
+                                                      T[j], mirror_F[q], mirror_r2[q],
+                                                      eta2_heat)
+                    if normalise:
+                        qh *= 0.5 * (c_i + norm_c[j])
+                elif normalise:
+                    qh *= c_i
+                dh += qh
+            out_dh[i] = dh
+            continue
+        for kk in range(nbr_start[i], nbr_start[i + 1]):
+            j = nbr_idx[kk]
+            xij0 = x[i, 0] - x[j, 0]
+            xij1 = x[i, 1] - x[j, 1]
+            xij2 = x[i, 2] - x[j, 2] if dim == 3 else 0.0
+            r2 = xij0 * xij0 + xij1 * xij1 + xij2 * xij2
+            if r2 >= r2max or heat_bc[j] == HEAT_ADIABATIC:
+                continue
+            F = kernel_dw_over_r(r2 ** 0.5, h, w_norm, kernel)
+            qh = heat_pair(m[j], rho_i, rho[j], k[i], k[j], T[i], T[j], F, r2, eta2_heat)
+            if heat_bc[j] == HEAT_FREE:
+                if surf_i or (mirror and plane_d[j] > 0.0):
+                    rm2, f = mirror_pair(x, m, rho_geo, i, j, plane_n, plane_d, r2, dim)
+                    if 0.0 < rm2 < r2max:
+                        Fm = kernel_dw_over_r(rm2 ** 0.5, h, w_norm, kernel)
+                        qh += f * heat_pair(m[j], rho_i, rho[j], k[i], k[j], T[i], T[j], Fm,
+                                            rm2, eta2_heat)
+                if normalise:
+                    qh *= 0.5 * (c_i + norm_c[j])
+            elif normalise:
+                qh *= c_i
+            dh += qh
+        out_dh[i] = dh

@@ -256,8 +256,9 @@ class Simulation(ArraysMixin, StepMixin):
     def _connect_terms(self):
         by_kind = {t.kind: t for t in self.terms}
         fluid = by_kind.get("fluid")
-        if fluid is not None:  # the melt's pair loop carries the conduction sum
-            fluid.conduction = by_kind.get("conduction")
+        if fluid is not None:  # the melt's pair loop carries the conduction sum (fused)
+            cond = by_kind.get("conduction")
+            fluid.conduction = cond if cond is not None and cond.fused else None
         self._T_each_eval = self.has_thermal and any(t.reads_temperature for t in self.terms)
 
     def term(self, kind: str):

@@ -2,8 +2,8 @@
 
 ``simulation_state(sim)`` is every array and scalar a resume needs (particles, symmetry
 ghosts, rates, neighbour list, time, the elastic solid's stress and stress-free state, the
-solid's substep rates); ``restore_simulation(Simulation, scene, state, stats)`` rebuilds a
-simulation that continues bit for bit.
+solid's substep rates, the conduction's lagged configuration); ``restore_simulation(Simulation,
+scene, state, stats)`` rebuilds a simulation that continues bit for bit.
 """
 
 from __future__ import annotations
@@ -43,6 +43,11 @@ def simulation_state(sim) -> dict:
     if sim.multirate:
         st.update({"rate_a_solid": sim.a_fast.copy(),
                    "rate_drho_solid": sim.drho_fast.copy()})
+    cond = sim.term("conduction")
+    if cond is not None and cond.lag and cond.x_geo is not None:
+        # the lagged configuration of the conduction (solver.solid_conduction_tolerance)
+        st.update({"conduction_x_lagged": cond.x_geo.copy(),
+                   "conduction_rho_lagged": cond.rho_geo.copy()})
     return st
 
 
@@ -100,6 +105,11 @@ def restore_simulation(cls, scene, state: dict, stats: dict | None = None):
         # written with another solver.solid_substeps: its rates split the solid's force
         # otherwise; evaluate them afresh (the resume is then not bit for bit)
         sim._rates_valid = False
+    cond = sim.term("conduction")
+    if (cond is not None and cond.lag and "conduction_x_lagged" in state
+            and state["conduction_x_lagged"].shape[0] == particles.n):
+        cond.x_geo = np.array(state["conduction_x_lagged"], dtype=np.float64)
+        cond.rho_geo = np.array(state["conduction_rho_lagged"], dtype=np.float64)
     if stats is not None:
         sim.stats = SimulationStats.from_dict(stats)
     sim.particles = particles

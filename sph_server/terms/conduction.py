@@ -31,6 +31,16 @@ rigid rows (:func:`sph_server.heat.conduction_cache.rigid_pairs`: distances and 
 gradients of the rows far from anything that moves, listed once per neighbour build and used
 while their rows stay unchanged).  Time-step limit ``diffusion``
 (``sph_server.heat.heat_conduction.diffusion_dt``).
+
+An elastic solid moves every row a little at every step, so none of its rows would keep its
+geometry.  With ``[solver] solid_conduction_tolerance = tau > 0`` this term sees every solid
+particle at a lagged position and density that follow it only once it has moved by more than
+``tau dx`` (or its density by more than ``tau``): all of the above then runs on that lagged
+configuration (:func:`sph_server.heat.conduction_cache.follow_lagged`, whose module docstring
+states the error admitted, O(tau)), the melt's loop no longer sums the conduction, and this
+term sums it itself, the far rows from their listed pairs
+(:func:`sph_server.heat.conduction_cache.heat_rates_listed`).  tau = 0 (default): the live
+positions, the arithmetic above bit for bit.
 """
 
 from __future__ import annotations
@@ -40,13 +50,24 @@ import numpy as np
 from sph_server.base.kernels import support_radius2
 from sph_server.base.neighbours import rows_touching
 from sph_server.fluid.boundary import wall_temperatures
-from sph_server.heat.conduction_cache import mark_changed, plane_changed, rigid_pairs, same_support
+from sph_server.heat.conduction_cache import (follow_lagged, heat_rates_listed, mark_changed,
+                                              plane_changed, rigid_pairs, same_support)
 from sph_server.heat.heat_conduction import (diffusion_dt, heat_rates, laplacian_normalisation,
                                              surface_planes)
 from sph_server.solver.integrator import SERIAL_BELOW_PAIR_ROWS, serial_below
 from sph_server.terms import Field, TermBase, term
 
 _NO_ROWS = np.zeros(0, dtype=np.int8)
+
+
+class LaggedConfiguration:
+    """The particles as the conduction sees them with ``solid_conduction_tolerance``: the
+    lagged ``x (n, dim)`` m and ``rho (n,)`` kg/m^3 (``follow_lagged``), the live ``m`` and
+    ``heat_bc``; it has the attributes of ``Particles`` that the geometry reads."""
+
+    def __init__(self, x, m, rho, heat_bc):
+        self.x, self.m, self.rho, self.heat_bc = x, m, rho, heat_bc
+        self.n = x.shape[0]
 
 
 class StaticRows:
@@ -127,8 +148,19 @@ class Conduction(TermBase):
 
             raise SolverError(f"{scene.path}: physics.heat_conduction needs a material")
         self.method = scene.solver.conduction
-        #: with the melt on, the melt's pair loop sums the conduction (fused)
-        self.fused = sim.fluid_on
+        #: tau of ``[solver] solid_conduction_tolerance`` (0: the live positions)
+        self.tau = float(getattr(scene.solver, "solid_conduction_tolerance", 0.0))
+        #: the lagged configuration is on (an elastic solid and tau > 0; module docstring)
+        self.lag = self.tau > 0.0 and sim.elastic
+        #: with the melt on, the melt's pair loop sums the conduction (fused), but for a
+        #: lagged configuration: this term sums it (heat_rates_listed)
+        self.fused = sim.fluid_on and not self.lag
+        #: the far rows' pairs are listed (for the fused loop or heat_rates_listed)
+        self.listed = self.fused or self.lag
+        #: the lagged x (n, dim) m and rho (n,) kg/m^3, and the solid rows that followed
+        #: their particle since the start (summed over the evaluations)
+        self.x_geo = self.rho_geo = None
+        self.n_followed = 0
         self.static = StaticRows()
         #: the rigid rows' pairs for the fused loop: (use (n,) int8, then ``rigid_pairs``' lists)
         e1, ei = np.zeros(0), np.zeros(0, dtype=np.int32)
@@ -170,18 +202,21 @@ class Conduction(TermBase):
             "ref": (st.x, st.m, st.rho, st.bc, st.plane_n, st.plane_d)}
 
     def on_permute(self, order):
+        if self.x_geo is not None:  # the lagged state follows its particle
+            self.x_geo = self.x_geo[order]
+            self.rho_geo = self.rho_geo[order]
         c = self._carried
         if c is not None:  # new row r = old row order[r], composed over the build
             c["order"] = order if c["order"] is None else c["order"][order]
 
-    def _carry_masks(self, sim):
+    def _carry_masks(self, sim, p):
         """The rows whose plane and whose normalisation the build carries (int8 masks of
-        n rows) and their origin rows, or None (nothing to carry)."""
+        n rows) and their origin rows, or None (nothing to carry); ``p``: the particles as
+        the conduction sees them."""
         c, self._carried = self._carried, None
         if (c is None or c["build"] != sim.stats.neighbour_builds
                 or sim._real.n != c["n_real"]):
             return None
-        p = sim.particles
         n_real = sim._real.n
         order = c["order"]
         origin = np.arange(n_real, dtype=np.int64) if order is None else np.asarray(order, np.int64)
@@ -223,15 +258,31 @@ class Conduction(TermBase):
             todo[sim._real.n:] = 0  # ghost rows: copies of their sources
         return todo
 
-    def add_rates(self, sim, r):
+    def _follow(self, sim):
+        """The lagged configuration at this evaluation (module docstring)."""
         p = sim.particles
+        n = p.n
+        if self.x_geo is None or self.x_geo.shape[0] != n:
+            x_geo, rho_geo = p.x.copy(), p.rho.copy()
+            if self.x_geo is not None:  # particles were added at the end: the others keep theirs
+                k = min(n, self.x_geo.shape[0])
+                x_geo[:k] = self.x_geo[:k]
+                rho_geo[:k] = self.rho_geo[:k]
+            self.x_geo, self.rho_geo = x_geo, rho_geo
+        self.n_followed += follow_lagged(p.x, p.rho, sim.solid, self.tau * sim.dx, self.tau,
+                                         self.x_geo, self.rho_geo)
+        return LaggedConfiguration(self.x_geo, p.m, self.rho_geo, p.heat_bc)
+
+    def add_rates(self, sim, r):
+        # p: the particles as the conduction sees them (live, or lagged: module docstring)
+        p = self._follow(sim) if self.lag else sim.particles
         gh = sim.ghosts
         st = self.static
-        T_cond = p.T
+        T_cond = sim.particles.T
         full = not sim._geometry_valid
         carry = None
         if full:
-            carry = self._carry_masks(sim) if self._carried is not None else None
+            carry = self._carry_masks(sim, p) if self._carried is not None else None
             st.reset(p)
             rows1 = rows2 = None  # every row
             if carry is not None:
@@ -259,14 +310,15 @@ class Conduction(TermBase):
             if self._cached.shape[0] == p.n:  # pairs in use where nothing near them changed
                 np.logical_and(self._cached, st.near2 == 0, out=self.pairs[0].view(bool))
         if sim.heat_corrected:
-            wall_temperatures(p.x, p.m, p.rho, p.T, p.heat_bc, sim.nbr_start, sim.nbr_idx,
+            wall_temperatures(p.x, p.m, p.rho, sim.particles.T, p.heat_bc, sim.nbr_start,
+                              sim.nbr_idx,
                               sim.h, sim.kernel, sim.w_norm, sim.T_cond)
             if gh is not None:
                 gh.copy_scalar(sim.T_cond)
             T_cond = sim.T_cond
         # after a build the normalisation is computed in the pass that lists the rigid
         # pairs (rigid_pairs' norm: one pass over each row's list for both)
-        norm_with_pairs = (full and self.fused and geometry and sim.heat_normalised
+        norm_with_pairs = (full and self.listed and geometry and sim.heat_normalised
                            and self.norm_in_pairs)
         if geometry and sim.heat_normalised:
             if carry is not None:
@@ -279,10 +331,12 @@ class Conduction(TermBase):
                 if gh is not None:
                     gh.copy_scalar(sim.norm_c)
         if full:
-            if self.fused:
+            if self.listed:
                 # the rows two neighbours away from anything that moves keep their pairs
+                # (lagged: from the melt; the solid's rows that follow drop out as they do)
                 ring = np.empty(p.n, dtype=np.int8)
-                rows_touching(sim.moving, sim.nbr_start, sim.nbr_idx, ring)
+                rows_touching(sim.mobile if self.lag else sim.moving, sim.nbr_start,
+                              sim.nbr_idx, ring)
                 rows_touching(ring.copy(), sim.nbr_start, sim.nbr_idx, ring)
                 self._pending_want = (ring == 0).astype(np.int8)
                 self._pending_carry = None
@@ -296,19 +350,26 @@ class Conduction(TermBase):
                     self.carried = (int(np.count_nonzero(carry["plane_rows"])),
                                     int(np.count_nonzero(carry["norm_rows"])),
                                     int(np.count_nonzero(keep)), p.n)
-                self._list_pairs(sim, (rows2, sim.norm_c) if norm_with_pairs else None)
+                self._list_pairs(sim, (rows2, sim.norm_c) if norm_with_pairs else None, p)
                 if norm_with_pairs and gh is not None:
                     gh.copy_scalar(sim.norm_c)
             sim._geometry_valid = True
         self.T = T_cond  # the temperatures the pair sum uses (the melt's loop reads them)
-        if not self.fused:
+        if self.lag:
+            live = sim.particles
+            heat_rates_listed(p.x, live.m, live.rho, p.rho, T_cond, sim.k, live.heat_bc,
+                              sim.plane_n, sim.plane_d, sim.norm_c, sim.nbr_start, sim.nbr_idx,
+                              sim.h, sim.kernel, sim.w_norm, *self.pairs, r.dh)
+        elif not self.fused:
             heat_rates(p.x, p.m, p.rho, T_cond, sim.k, p.heat_bc, sim.plane_n,
                        sim.plane_d, sim.norm_c, sim.nbr_start, sim.nbr_idx, sim.h,
                        sim.kernel, sim.w_norm, r.dh)
 
-    def _list_pairs(self, sim, norm=None):
-        """The rigid rows' pairs (``norm``: and the normalisation, :func:`rigid_pairs`)."""
-        p = sim.particles
+    def _list_pairs(self, sim, norm=None, p=None):
+        """The rigid rows' pairs (``norm``: and the normalisation, :func:`rigid_pairs`) of
+        the particles ``p`` as the conduction sees them (None: ``sim.particles``)."""
+        if p is None:
+            p = sim.particles
         cached, *lists = rigid_pairs(p.x, p.m, p.rho, p.heat_bc, sim.plane_n, sim.plane_d,
                                      sim.nbr_start, sim.nbr_idx, sim.h, sim.kernel,
                                      sim.w_norm, self._pending_want, self._pending_carry, norm)

@@ -56,9 +56,9 @@ def _list_every_row(sim):
     cond = sim.term("conduction")
     list_pairs = cond._list_pairs
 
-    def every(s, norm=None):
+    def every(s, norm=None, p=None):
         cond._pending_want[:] = 1
-        list_pairs(s, norm)
+        list_pairs(s, norm, p)
 
     cond._list_pairs = every
 
