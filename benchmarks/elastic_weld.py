@@ -27,7 +27,8 @@ per scene and variant, from ``summary.json`` and the children's CPU time
 ``--conduction-tolerance TAU`` (repeatable; default 0 only) sets ``[solver]
 solid_conduction_tolerance`` of the elastic runs: each mass scaling runs once per TAU, in the
 order given (``elastic_s<s>`` for 0, ``elastic_s<s>_tau<TAU>`` otherwise), and the table gives
-each answer with its difference to the previous row.
+each answer with its difference to the previous row; ``--conduction-density-tolerance``
+sets ``solid_conduction_density_tolerance`` of those with a TAU.
 
 ``--rigid-seeds N`` adds N rigid runs with other ray seeds: the table's spread row is the
 Monte-Carlo scatter of each answer.  With ``--mass-scaling`` given several times (``[solver] solid_mass_scaling = s``, default 1)
@@ -76,9 +77,11 @@ SCENES = {
 
 
 def scene_text(name: str, end: float, elastic: bool, substeps: str, mass_scaling: float = 1.0,
-               seed: int = 0, support: str = "clamp", tau: float = 0.0) -> str:
+               seed: int = 0, support: str = "clamp", tau: float = 0.0,
+               tau_rho: float | None = None) -> str:
     """The TOML of scene ``name`` cut to ``end`` s, rigid or elastic (with ``solid_substeps``,
-    ``solid_mass_scaling``, ``solid_conduction_tolerance = tau`` when not 0 and ``[physics]
+    ``solid_mass_scaling``, ``solid_conduction_tolerance = tau`` when not 0, with
+    ``solid_conduction_density_tolerance = tau_rho`` when given, and ``[physics]
     solid_support``), its ray tracer's ``[laser] seed`` set when not 0."""
     path, edit = SCENES[name]
     text = (ROOT / path).read_text()
@@ -94,6 +97,8 @@ def scene_text(name: str, end: float, elastic: bool, substeps: str, mass_scaling
         solver = f"solid_substeps = {json.dumps(sub)}\nsolid_mass_scaling = {float(mass_scaling)!r}"
         if tau:
             solver += f"\nsolid_conduction_tolerance = {float(tau)!r}"
+            if tau_rho is not None:
+                solver += f"\nsolid_conduction_density_tolerance = {float(tau_rho)!r}"
         for section, line in (("physics", f'solid = "elastic"\nsolid_support = "{support}"'),
                               ("solver", solver)):
             text, n = re.subn(rf"(?m)^\[{section}\]\s*$", f"[{section}]\n{line}", text)
@@ -239,6 +244,9 @@ def main(argv=None) -> int:
     ap.add_argument("--conduction-tolerance", type=float, action="append", default=None,
                     help="[solver] solid_conduction_tolerance of the elastic runs (repeatable; "
                          "default 0)")
+    ap.add_argument("--conduction-density-tolerance", type=float, default=None,
+                    help="[solver] solid_conduction_density_tolerance of the runs with a "
+                         "conduction tolerance (default: unset, the tolerance itself)")
     ap.add_argument("--out", default=None, help="folder for the runs (default: a temporary one)")
     ap.add_argument("--json", default=None, help="write the results here")
     args = ap.parse_args(argv)
@@ -259,7 +267,8 @@ def main(argv=None) -> int:
                     + [(elastic_variant(s, tau), True, s, 0, tau) for s in scalings
                        for tau in taus])
         for variant, elastic, s, seed, tau in variants:
-            text = scene_text(name, args.end, elastic, args.substeps, s, seed, args.support, tau)
+            text = scene_text(name, args.end, elastic, args.substeps, s, seed, args.support, tau,
+                              args.conduction_density_tolerance)
             res[variant] = run_one(text, base / name / variant)
             r = res[variant]
             if "error" in r:
@@ -279,6 +288,7 @@ def main(argv=None) -> int:
         print(tables[-1], flush=True)
     record = {"end_time": args.end, "substeps": args.substeps, "mass_scaling": scalings,
               "support": args.support, "conduction_tolerance": taus,
+              "conduction_density_tolerance": args.conduction_density_tolerance,
               "scenes": results, "tables": tables, "load_avg": os.getloadavg(),
               "cpus": os.cpu_count()}
     if args.json:

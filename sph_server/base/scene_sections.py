@@ -240,6 +240,10 @@ class SolverConfig:
         state is then reused as for a rigid plate.  The admitted error is O(tau) relative in
         each pair's weight (formula there); the sum stays pairwise antisymmetric.  0
         (default): the exact positions, today's arithmetic bit for bit.
+    solid_conduction_density_tolerance : float or None — the density's share of the above,
+        in (0, 0.25]: the lagged density follows once it is off by more than this fraction
+        (a heated solid's density falls by ~5 % towards the melting point, while it moves by
+        a few hundredths of dx).  None (default): tau itself.
     """
 
     dx: float | None = None
@@ -260,6 +264,7 @@ class SolverConfig:
     solid_substeps: int | str = 1
     solid_mass_scaling: float = 1.0
     solid_conduction_tolerance: float = 0.0
+    solid_conduction_density_tolerance: float | None = None
 
     def validate(self, err):
         if self.dx is None:
@@ -298,6 +303,12 @@ class SolverConfig:
         if not 0.0 <= tol <= 0.25:
             err("solid_conduction_tolerance", f"must be in [0, 0.25] (a fraction of dx; 0: off), "
                 f"got {tol}")
+        tol_rho = self.solid_conduction_density_tolerance
+        if tol_rho is not None:
+            if not 0.0 < tol_rho <= 0.25:
+                err("solid_conduction_density_tolerance", f"must be in (0, 0.25], got {tol_rho}")
+            if not tol > 0.0:
+                err("solid_conduction_density_tolerance", "needs solid_conduction_tolerance > 0")
 
 
 @dataclass(frozen=True)

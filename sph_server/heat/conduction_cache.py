@@ -10,7 +10,9 @@ A moving (elastic) solid: every solid row moves a little at every step, so none 
 would hold for it.  With ``[solver] solid_conduction_tolerance = tau > 0`` the conduction
 sees each solid particle at a lagged position and density ``(x~, rho~)`` that follow the
 particle only when it has moved on by more than ``tau dx`` or its density by more than
-``tau rho~`` (:func:`follow_lagged`); every other particle is seen where it is.  The
+``tau_rho rho~`` (:func:`follow_lagged`; ``tau_rho`` = ``[solver]
+solid_conduction_density_tolerance``, tau where not given); every other particle is seen
+where it is.  The
 conduction term is then exactly the one above evaluated on the lagged configuration (the
 geometry of a row whose support kept its lagged state is carried bit for bit, as a rigid
 row's), with the live densities in each pair's ``m_j / (rho_i rho_j)``
@@ -22,12 +24,12 @@ row's), with the live densities in each pair's ``m_j / (rho_i rho_j)``
   neighbour (q = 1/1.3), a relative error <= 3.75 tau there, growing towards the edge of
   the support where F itself vanishes as ``(1 - q/2)^3``;
 * the volumes ``V_j = m_j / rho~_j`` of the normalisation, the planes and the mirror weights:
-  <= tau relative;
+  <= tau_rho relative;
 * pairs within 2h of the lagged positions that the neighbour list (built and checked on the
   live ones) lacks: their live distance is >= 2h, so ``r~ >= 2h - 2 tau dx``, where
   ``F / F(0) <= (tau dx / h)^3``;
 
-so each row's conduction rate errs by O(tau) of its own size.  Each pair's weight is a
+so each row's conduction rate errs by O(tau + tau_rho) of its own size.  Each pair's weight is a
 function of ``x~_i, x~_j`` and the lagged states of their supports only, the same in row i
 and in row j (r^2 and F bit for bit, the mirror terms to round-off, as without the lag), so
 the sum stays pairwise antisymmetric and ``sum_i m_i dh_i = 0`` to round-off."""
@@ -413,7 +415,7 @@ def follow_lagged(x, rho, lag_rows, tol_x, tol_rho, x_geo, rho_geo):
 
     x, x_geo : (n, dim) float64, m;  rho, rho_geo : (n,) float64, kg/m^3 (``x_geo``,
     ``rho_geo`` updated);  lag_rows : (n,) int8 — the elastic solid's rows;
-    tol_x : float, m (tau dx);  tol_rho : float (tau)."""
+    tol_x : float, m (tau dx);  tol_rho : float (tau_rho)."""
     n, dim = x.shape
     tol2 = tol_x * tol_x
     count = 0

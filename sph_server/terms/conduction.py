@@ -35,7 +35,8 @@ while their rows stay unchanged).  Time-step limit ``diffusion``
 An elastic solid moves every row a little at every step, so none of its rows would keep its
 geometry.  With ``[solver] solid_conduction_tolerance = tau > 0`` this term sees every solid
 particle at a lagged position and density that follow it only once it has moved by more than
-``tau dx`` (or its density by more than ``tau``): all of the above then runs on that lagged
+``tau dx`` (or its density by more than ``tau``, or ``[solver]
+solid_conduction_density_tolerance`` where given): all of the above then runs on that lagged
 configuration (:func:`sph_server.heat.conduction_cache.follow_lagged`, whose module docstring
 states the error admitted, O(tau)), the melt's loop no longer sums the conduction, and this
 term sums it itself, the far rows from their listed pairs
@@ -150,6 +151,9 @@ class Conduction(TermBase):
         self.method = scene.solver.conduction
         #: tau of ``[solver] solid_conduction_tolerance`` (0: the live positions)
         self.tau = float(getattr(scene.solver, "solid_conduction_tolerance", 0.0))
+        #: the density's tolerance (``solid_conduction_density_tolerance``; None: tau)
+        tau_rho = getattr(scene.solver, "solid_conduction_density_tolerance", None)
+        self.tau_rho = self.tau if tau_rho is None else float(tau_rho)
         #: the lagged configuration is on (an elastic solid and tau > 0; module docstring)
         self.lag = self.tau > 0.0 and sim.elastic
         #: with the melt on, the melt's pair loop sums the conduction (fused), but for a
@@ -269,8 +273,8 @@ class Conduction(TermBase):
                 x_geo[:k] = self.x_geo[:k]
                 rho_geo[:k] = self.rho_geo[:k]
             self.x_geo, self.rho_geo = x_geo, rho_geo
-        self.n_followed += follow_lagged(p.x, p.rho, sim.solid, self.tau * sim.dx, self.tau,
-                                         self.x_geo, self.rho_geo)
+        self.n_followed += follow_lagged(p.x, p.rho, sim.solid, self.tau * sim.dx,
+                                         self.tau_rho, self.x_geo, self.rho_geo)
         return LaggedConfiguration(self.x_geo, p.m, self.rho_geo, p.heat_bc)
 
     def add_rates(self, sim, r):

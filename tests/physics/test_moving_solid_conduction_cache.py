@@ -104,6 +104,16 @@ def test_scene_key_is_validated():
     with pytest.raises(SceneError, match="solid_conduction_tolerance.*elastic"):
         scene([solid_box(4, 4)], {"solid": "rigid", "heat_conduction": True},
               solver={"solid_conduction_tolerance": 0.05})
+    for bad in (0.0, 0.3):
+        with pytest.raises(SceneError, match="solid_conduction_density_tolerance"):
+            scene([solid_box(4, 4)], solver={"solid_conduction_tolerance": 0.05,
+                                             "solid_conduction_density_tolerance": bad})
+    with pytest.raises(SceneError, match="density_tolerance.*needs solid_conduction_tolerance"):
+        scene([solid_box(4, 4)], solver={"solid_conduction_density_tolerance": 0.01})
+    sim = Simulation.from_scene(scene([solid_box(4, 4)], {"heat_conduction": True},
+                                      solver={"solid_conduction_tolerance": 0.05,
+                                              "solid_conduction_density_tolerance": 0.005}))
+    assert (sim.term("conduction").tau, sim.term("conduction").tau_rho) == (0.05, 0.005)
 
 
 def test_tolerance_unset_and_zero_are_the_same_run():
