@@ -315,8 +315,7 @@ class Conduction(TermBase):
                 np.logical_and(self._cached, st.near2 == 0, out=self.pairs[0].view(bool))
         if sim.heat_corrected:
             wall_temperatures(p.x, p.m, p.rho, sim.particles.T, p.heat_bc, sim.nbr_start,
-                              sim.nbr_idx,
-                              sim.h, sim.kernel, sim.w_norm, sim.T_cond)
+                              sim.nbr_idx, sim.h, sim.kernel, sim.w_norm, sim.T_cond)
             if gh is not None:
                 gh.copy_scalar(sim.T_cond)
             T_cond = sim.T_cond
