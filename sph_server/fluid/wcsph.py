@@ -52,7 +52,7 @@ from __future__ import annotations
 from numba import njit, prange
 
 from sph_server.heat.heat_conduction import (HEAT_ADIABATIC, HEAT_ETA2, HEAT_FREE, heat_pair,
-                                        mirror_pair)
+                                        listed_row_dh, mirror_pair)
 from sph_server.base.kernels import kernel_dw_over_r, support_radius2
 
 
@@ -145,23 +145,9 @@ def fluid_rates(x, v, m, rho, rho_eff, p, v_visc, mobile, nbr_start, nbr_idx,
         rho_i = rho[i]
         if cached and heat_i and not mob and pair_use[i] != 0:
             # a rigid row's conduction from its listed pairs (the terms of the loop below)
-            dh = 0.0
-            for kk in range(pair_start[i], pair_start[i + 1]):
-                j = pair_j[kk]
-                qh = heat_pair(m[j], rho_i, rho[j], k[i], k[j], T[i], T[j], pair_F[kk],
-                               pair_r2[kk], eta2_heat)
-                if heat_bc[j] == HEAT_FREE:
-                    q = pair_m[kk]
-                    if q >= 0:
-                        qh += mirror_f[q] * heat_pair(m[j], rho_i, rho[j], k[i], k[j], T[i],
-                                                      T[j], mirror_F[q], mirror_r2[q],
-                                                      eta2_heat)
-                    if normalise:
-                        qh *= 0.5 * (c_i + norm_c[j])
-                elif normalise:
-                    qh *= c_i
-                dh += qh
-            out_dh[i] = dh
+            out_dh[i] = listed_row_dh(i, m, rho, k, T, heat_bc, normalise, c_i, norm_c,
+                                      pair_start, pair_j, pair_F, pair_r2, pair_m, mirror_f,
+                                      mirror_F, mirror_r2, eta2_heat)
             continue
         pi_r2 = p[i] / (rho_i * rho_i)
         mu_i = rho_i * nu

@@ -41,7 +41,8 @@ from numba import njit, prange
 
 from sph_server.base.kernels import kernel_dw_over_r, support_radius2
 from sph_server.base.particles import HEAT_ADIABATIC, HEAT_FREE
-from sph_server.heat.heat_conduction import HEAT_ETA2, heat_pair, mirror_depths, mirror_pair
+from sph_server.heat.heat_conduction import (HEAT_ETA2, heat_pair, listed_row_dh, mirror_depths,
+                                             mirror_pair)
 
 #: "every row" for the rows of the normalisation in :func:`rigid_pairs`
 _NO_ROWS = np.zeros(0, dtype=np.int8)
@@ -463,22 +464,9 @@ def heat_rates_listed(x, m, rho, rho_geo, T, k, heat_bc, plane_n, plane_d, norm_
         rho_i = rho[i]
         dh = 0.0
         if cached and pair_use[i] != 0:
-            for kk in range(pair_start[i], pair_start[i + 1]):
-                j = pair_j[kk]
-                qh = heat_pair(m[j], rho_i, rho[j], k[i], k[j], T[i], T[j], pair_F[kk],
-                               pair_r2[kk], eta2_heat)
-                if heat_bc[j] == HEAT_FREE:
-                    q = pair_m[kk]
-                    if q >= 0:
-                        qh += mirror_f[q] * heat_pair(m[j], rho_i, rho[j], k[i], k[j], T[i],
-                                                      T[j], mirror_F[q], mirror_r2[q],
-                                                      eta2_heat)
-                    if normalise:
-                        qh *= 0.5 * (c_i + norm_c[j])
-                elif normalise:
-                    qh *= c_i
-                dh += qh
-            out_dh[i] = dh
+            out_dh[i] = listed_row_dh(i, m, rho, k, T, heat_bc, normalise, c_i, norm_c,
+                                      pair_start, pair_j, pair_F, pair_r2, pair_m, mirror_f,
+                                      mirror_F, mirror_r2, eta2_heat)
             continue
         for kk in range(nbr_start[i], nbr_start[i + 1]):
             j = nbr_idx[kk]

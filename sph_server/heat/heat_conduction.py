@@ -117,6 +117,33 @@ def heat_pair(m_j, rho_i, rho_j, k_i, k_j, T_i, T_j, F, r2, eta2):
 PLANE_GRAD_MIN = 0.2
 
 
+
+@njit(cache=True)
+def listed_row_dh(i, m, rho, k, T, heat_bc, normalise, c_i, norm_c, pair_start, pair_j, pair_F,
+                  pair_r2, pair_m, mirror_f, mirror_F, mirror_r2, eta2):
+    """dh_i/dt by conduction from row i's listed pairs (``conduction_cache.rigid_pairs``):
+    Σ_j heat_pair(F_ij, r²_ij) (+ f_q heat_pair(F_q, r²_q) for the mirror image q of a free
+    pair), each pair × ½ (c_i + c_j) with the Laplacian normalisation ``norm_c`` on (× c_i
+    for a pair with a wall or adiabatic particle) — the terms of the neighbour loop of
+    ``fluid_rates`` in the same order, so the same bits."""
+    rho_i = rho[i]
+    dh = 0.0
+    for kk in range(pair_start[i], pair_start[i + 1]):
+        j = pair_j[kk]
+        qh = heat_pair(m[j], rho_i, rho[j], k[i], k[j], T[i], T[j], pair_F[kk], pair_r2[kk],
+                       eta2)
+        if heat_bc[j] == HEAT_FREE:
+            q = pair_m[kk]
+            if q >= 0:
+                qh += mirror_f[q] * heat_pair(m[j], rho_i, rho[j], k[i], k[j], T[i], T[j],
+                                              mirror_F[q], mirror_r2[q], eta2)
+            if normalise:
+                qh *= 0.5 * (c_i + norm_c[j])
+        elif normalise:
+            qh *= c_i
+        dh += qh
+    return dh
+
 @njit(cache=True)
 def mirror_depths(x, i, j, plane_n, plane_d, dim):
     """Depths ``(a_i, a_j)`` (m) of i and j below the pair's surface plane, ``(-1, -1)``
