@@ -124,11 +124,11 @@ def test_column_with_substeps():
     assert sim.particles.x[sim.solid.view(bool), 1].min() > 0.0
 
 
-def melt_pool_plate(substeps="auto", mass_scaling=1.0):
+def melt_pool_plate(substeps="auto", mass_scaling=1.0, solver_keys=None):
     """A free 16 x 6 iron plate (no walls, no gravity), its top-centre 4 x 2 particles
     heated past the liquidus in ~60 melt steps: they melt (PhaseChangeStep) and the plate
     around them expands thermally.  The melt's c0 = 50 m/s against the solid's ~6 km/s:
-    each melt step holds ~100 solid steps."""
+    each melt step holds ~100 solid steps.  ``solver_keys``: more ``[solver]`` keys."""
     nx, ny = 16, 6
     # evaporation = "enthalpy": the pool passes T_v late in the 150 steps, and vapour leaving
     # by the mass-flux rule carries its momentum off (no recoil here), which is not what the
@@ -140,7 +140,7 @@ def melt_pool_plate(substeps="auto", mass_scaling=1.0):
                # the scene's heating limit (a phase-change scene has one) loosened so that the
                # melt's acoustic limit sets dt, as the ~100 substeps per step below assume
                solver={"solid_substeps": substeps, "heating_fraction": 1.0,
-                       "solid_mass_scaling": mass_scaling})
+                       "solid_mass_scaling": mass_scaling, **(solver_keys or {})})
     sim = Simulation.from_scene(sc)
     p = sim.particles
     spot = (np.abs(p.x[:, 0] - 0.5 * nx * DX) < 2 * DX) & (p.x[:, 1] > (ny - 2) * DX)

@@ -30,12 +30,12 @@ from sph_server.base.scene import SceneError
 from sph_server.fluid.boundary import wall_temperatures
 from sph_server.fluid.wcsph import fluid_rates
 from sph_server.heat.conduction_cache import heat_rates_listed
-from sph_server.heat.enthalpy import h_liquidus, thermo_params
 from sph_server.heat.heat_conduction import heat_rates, laplacian_normalisation, surface_planes
 from sph_server.heat.phase_change import PhaseChangeStep
 from sph_server.solver.simulation import Simulation
 from sph_server.terms import Rates
 
+from tests.physics.test_elastic_substeps import melt_pool_plate
 from tests.physics.test_elastic_in_simulation import DX, IRON, one_thread, scene, solid_box  # noqa: F401
 
 #: Wendland C2's |d ln F / dq| at the nearest neighbour (q = 1/1.3) times the largest change
@@ -47,22 +47,8 @@ PAIR_ERROR_PER_TAU = 1.5 / (1.0 - 0.5 / 1.3) * 2.0 / 1.3
 def _melt_pool_plate(tau=None):
     """``test_elastic_substeps.melt_pool_plate`` with ``solid_conduction_tolerance = tau``
     (None: unset): a free 16 x 6 iron plate whose top-centre 4 x 2 particles melt."""
-    nx, ny = 16, 6
-    solver = {"solid_substeps": "auto", "heating_fraction": 1.0}
-    if tau is not None:
-        solver["solid_conduction_tolerance"] = tau
-    sc = scene([solid_box(nx, ny)], {"fluid": True, "phase_change": True,
-                                     "heat_conduction": True, "laminar_viscosity": True,
-                                     "evaporation": "enthalpy"},
-               fluid={"c0": 50.0, "rho0": IRON.rho_s, "nu": 1e-4}, solver=solver)
-    sim = Simulation.from_scene(sc)
-    p = sim.particles
-    spot = (np.abs(p.x[:, 0] - 0.5 * nx * DX) < 2 * DX) & (p.x[:, 1] > (ny - 2) * DX)
-    dt_melt = sc.solver.cfl * sim.h / sim.c0
-    q = np.where(spot, (h_liquidus(thermo_params(IRON)) + 0.3 * IRON.H_f - p.h) / (60 * dt_melt),
-                 0.0)
-    sim.set_heat_source(q)
-    return sim
+    keys = {} if tau is None else {"solid_conduction_tolerance": tau}
+    return melt_pool_plate(solver_keys=keys)[0]
 
 
 def _conduction_rate(sim):
