@@ -156,20 +156,34 @@ def _follow(centres, reach, d, x_recv):
 
     A receiver j is in the path of centre c when its distance from the line c + s d is
     below the reach and s = (x_j − c)·d > 0; the one with the smallest s is hit first.
+
+    Only the receivers whose lateral coordinates lie in the centres' lateral box widened by
+    the largest reach (and a margin of 1e-9 of it) go into the search tree: a point outside
+    it is farther than the reach from every centre along one lateral axis already, so the
+    candidates of each centre are the same set as with every receiver in the tree (the
+    tree's distance test reads only the point's own coordinates, whatever the tree), and
+    s* = min s over them the same number. Where two candidates have the same s the index
+    returned may be the other one's (the callers use only the distance and ``index >= 0``).
     """
     U = _lateral_basis(d)
     lat = x_recv @ U.T
     along = x_recv @ d
     hit = np.full(centres.shape[0], -1, dtype=np.int64)
     dist = np.zeros(centres.shape[0])
-    if x_recv.shape[0] == 0:
+    if x_recv.shape[0] == 0 or centres.shape[0] == 0:
         return hit, dist
-    lists = cKDTree(lat).query_ball_point(centres @ U.T, reach, return_sorted=False)
+    c_lat = centres @ U.T
+    pad = float(np.max(reach)) * (1.0 + 1e-9)
+    lo, hi = c_lat.min(axis=0) - pad, c_lat.max(axis=0) + pad
+    near = np.flatnonzero(np.all((lat >= lo) & (lat <= hi), axis=1))
+    if near.size == 0:
+        return hit, dist
+    lists = cKDTree(lat[near]).query_ball_point(c_lat, reach, return_sorted=False)
     a_c = centres @ d
     for k, lst in enumerate(lists):
         if not lst:
             continue
-        cand = np.asarray(lst, dtype=np.int64)
+        cand = near[np.asarray(lst, dtype=np.int64)]
         s = along[cand] - a_c[k]
         ok = s > 0.0
         if ok.any():
@@ -269,8 +283,10 @@ def deposit(centroids, areas, intensity, x, m, rho, can_receive, out_q, *,
             open_ax = np.abs(follow) > 1e-12
             lo[open_ax], hi[open_ax] = -np.inf, np.inf
         recv = recv[np.all((x[recv] > lo) & (x[recv] < hi), axis=1)]
+    tree = None
     if recv.size and src.size:
-        lists = cKDTree(x[recv]).query_ball_point(centroids[src], reach, return_sorted=False)
+        tree = cKDTree(x[recv])  # the followed sources search the same tree again below
+        lists = tree.query_ball_point(centroids[src], reach, return_sorted=False)
         counts = np.fromiter((len(lst) for lst in lists), dtype=np.int64, count=src.size)
         dst = recv[np.concatenate([np.asarray(lst, dtype=np.int64) for lst in lists])]
     else:
@@ -287,7 +303,9 @@ def deposit(centroids, areas, intensity, x, m, rho, can_receive, out_q, *,
         if ok.any():
             lone, dist = lone[ok], dist[ok]
             moved = centroids[src[lone]] + dist[:, None] * follow
-            more = cKDTree(x[recv]).query_ball_point(moved, reach[lone], return_sorted=False)
+            if tree is None:
+                tree = cKDTree(x[recv])
+            more = tree.query_ball_point(moved, reach[lone], return_sorted=False)
             n_more = np.fromiter((len(lst) for lst in more), dtype=np.int64, count=lone.size)
             pair_src = np.concatenate([pair_src, np.repeat(lone, n_more)])
             dst = np.concatenate([dst, recv[np.concatenate([np.asarray(lst, dtype=np.int64)

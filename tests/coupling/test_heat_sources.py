@@ -254,3 +254,46 @@ def test_follow_keeps_the_power_book(seed):
     assert abs(np.dot(m, q) + res.lost_W - p_kept) <= 1e-9 * p_kept
     assert res.n_followed > 0
     assert np.all(q[~recv] == 0.0)
+
+
+def _follow_brute(centres, reach, d, x_recv):
+    """Reference for ``heat_sources._follow``: every receiver tested, no tree; the lateral
+    distance and s by the same expressions (lateral basis, products), the test d² <= r²."""
+    from sph_server.heat.heat_sources import _lateral_basis
+
+    U = _lateral_basis(d)
+    lat, along = x_recv @ U.T, x_recv @ d
+    c_lat, a_c = centres @ U.T, centres @ d
+    dist = np.zeros(centres.shape[0])
+    found = np.zeros(centres.shape[0], dtype=bool)
+    for k in range(centres.shape[0]):
+        d2 = np.sum((lat - c_lat[k]) ** 2, axis=1)
+        s = along - a_c[k]
+        ok = (d2 <= reach[k] ** 2) & (s > 0.0)
+        if ok.any():
+            found[k], dist[k] = True, s[ok].min()
+    return found, dist
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("d", [(0.0, 0.0, -1.0), (0.3, -0.2, -1.0)])
+def test_follow_search_matches_every_receiver(seed, d):
+    """_follow's tree holds only the receivers in the centres' lateral box: the first matter
+    found (its distance s*, and whether there is any) is the brute-force one over every
+    receiver, bit for bit, with receivers far outside the box and centres with none below."""
+    from sph_server.heat.heat_sources import _follow
+
+    rng = np.random.default_rng(seed)
+    d = np.asarray(d) / np.linalg.norm(d)
+    x = np.concatenate([rng.uniform(0.0, 1e-3, (4000, 3)),  # the plate
+                        rng.uniform(5e-3, 6e-3, (500, 3))])  # far away, outside the box
+    cen = rng.uniform(0.3e-3, 0.6e-3, (60, 3))
+    cen[:, 2] = rng.uniform(0.8e-3, 1.4e-3, 60)  # above the plate, some above all matter
+    cen[:5, 2] = -1e-3  # below the plate: nothing downstream
+    reach = rng.uniform(1e-5, 6e-5, 60)
+    hit, dist = _follow(cen, reach, d, x)
+    found, dist_ref = _follow_brute(cen, reach, d, x)
+    assert np.array_equal(hit >= 0, found) and found.sum() > 30 and not found[:5].any()
+    assert dist.tobytes() == dist_ref.tobytes()
+    s_hit = (x[hit[found]] @ d) - (cen[found] @ d)
+    assert s_hit.tobytes() == dist[found].tobytes()  # the index returned is a receiver at s*
