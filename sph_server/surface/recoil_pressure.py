@@ -159,8 +159,15 @@ class RecoilPressure:
                 setattr(self, name, arr[order])
 
     def after_step(self, sim):
-        """Per-step hook of the runner (nothing to keep: the rate form is stateless)."""
-        self._resize(sim.particles.n)
+        """Per-step hook of the runner (nothing to keep: the rate form is stateless).
+
+        The arrays of the last evaluation are kept for the frames: with symmetry planes they
+        hold ``n_real + g`` rows (the ghosts' after the real ones) while ``sim.particles.n``
+        is ``n_real`` after the step, so they are reallocated only when they are too short
+        (reallocating whenever the length differs zeroed them after every step of a run with
+        symmetry planes, and every frame of the quarter-plate welds showed no recoil)."""
+        if self.p_recoil.shape[0] < sim.particles.n:
+            self._resize(sim.particles.n)
 
     def area(self, sim) -> float:
         """A of eqs. 2 and 5 for this simulation (m², or m per unit depth in 2D)."""
