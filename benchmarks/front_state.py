@@ -311,6 +311,64 @@ def time_means(evals, bins, factor=4):
     return {k: np.asarray(v) for k, v in out.items()}
 
 
+def source_events(evals, sources, dx, link=0.5):
+    """Evaporation events: a source (a particle with F_i > 0) followed from step to step, linked
+    to a source of the previous step within ``link`` dx of where that one moved (x + v dt is not
+    recorded: the position alone, so a particle moving faster than link dx per step starts a new
+    event). Per event: duration (s, the summed durations of its steps), impulse ∫F dt (N s),
+    evaporated energy ∫Q_s dt (J), number of steps, start (x, y, z), distance travelled (m).
+    Quarter-plate values (one particle each). Returns a dict of arrays."""
+    rows, w = step_series(evals)
+    if sources.shape[0] == 0 or rows.shape[0] == 0:
+        return {k: np.zeros(0) for k in ("duration", "impulse", "energy", "steps", "z0", "r0", "travel")}
+    t_rows = rows[:, 0]
+    # sources of the step's last evaluation only (the hook writes them for every evaluation)
+    # the hook writes n_sources rows per evaluation, in order: each row's evaluation
+    owner = np.repeat(np.arange(evals.shape[0]), evals[:, 4].astype(np.int64))
+    if owner.size != sources.shape[0]:
+        raise ValueError(f"hook records disagree: {owner.size} sources announced, {sources.shape[0]} read")
+    last_eval = np.r_[evals[1:, 2] != evals[:-1, 2], True]
+    src = sources[last_eval[owner]]
+    w_of_t = dict(zip(t_rows.tolist(), w.tolist()))
+    events, open_ = [], []
+    times = np.unique(src[:, 0])
+    for t in times:
+        cur = src[src[:, 0] == t]
+        wt = w_of_t.get(t, 0.0)
+        nxt = []
+        used = set()
+        for row in cur:
+            best, bd = None, link * dx
+            for k, e in enumerate(open_):
+                if k in used:
+                    continue
+                dd = float(np.linalg.norm(row[1:4] - e["last"]))
+                if dd < bd:
+                    best, bd = k, dd
+            if best is None:
+                e = {"start": row[1:4].copy(), "last": row[1:4].copy(), "duration": 0.0, "impulse": 0.0,
+                     "energy": 0.0, "steps": 0}
+            else:
+                used.add(best)
+                e = open_[best]
+            e["duration"] += wt
+            e["impulse"] += row[5] * wt
+            e["energy"] += row[4] * wt
+            e["steps"] += 1
+            e["last"] = row[1:4].copy()
+            nxt.append(e)
+        events += [e for k, e in enumerate(open_) if k not in used]
+        open_ = nxt
+    events += open_
+    return {"duration": np.array([e["duration"] for e in events]),
+            "impulse": np.array([e["impulse"] for e in events]),
+            "energy": np.array([e["energy"] for e in events]),
+            "steps": np.array([e["steps"] for e in events]),
+            "z0": np.array([e["start"][2] for e in events]),
+            "r0": np.array([math.hypot(e["start"][0], e["start"][1]) for e in events]),
+            "travel": np.array([float(np.linalg.norm(e["last"] - e["start"])) for e in events])}
+
+
 def report_steps(folder, log_dir, *, bin_s=5e-5, out=sys.stdout) -> dict:
     """Print the per-step recoil records of a hooked run as time means per bin."""
     folder = Path(folder)
@@ -323,6 +381,10 @@ def report_steps(folder, log_dir, *, bin_s=5e-5, out=sys.stdout) -> dict:
     bins = np.arange(0.0, t_end + bin_s, bin_s)
     m = time_means(evals, bins, c["factor"])
     tot = time_means(evals, np.array([0.0, t_end + 1e-12]), c["factor"])
+    if sources.shape[0]:   # the last evaluation of each step, as step_series takes
+        owner = np.repeat(np.arange(evals.shape[0]), evals[:, 4].astype(np.int64))
+        all_sources = sources
+        sources = sources[np.r_[evals[1:, 2] != evals[:-1, 2], True][owner]]
     print(f"{folder}  dx = {c['dx'] * 1e6:.0f} µm: per-step recoil records, time means (full body)", file=out)
     print("t [ms]        steps  F[mN]  Fz[mN]  Qs[W]   P[W]  Qs/P  sources  f_any  plateau", file=out)
     for k in range(m["t0"].size):
@@ -341,6 +403,15 @@ def report_steps(folder, log_dir, *, bin_s=5e-5, out=sys.stdout) -> dict:
               f"p_s median {np.median(ps) * 1e-6:.2f} MPa, F_i median {np.median(F) * 1e3:.3f} mN, "
               f"Q_s,i median {np.median(q):.1f} W, q_source/dh median {np.median(sources[:, 9] / sources[:, 8]):.2f}",
               file=out)
+        ev = source_events(evals, all_sources, c["dx"])
+        if ev["duration"].size:
+            print(f"events {ev['duration'].size}: duration median {np.median(ev['duration']) * 1e6:.2f} µs "
+                  f"(mean {ev['duration'].mean() * 1e6:.2f}), steps median {np.median(ev['steps']):.0f}, "
+                  f"impulse median {np.median(ev['impulse']) * 1e9:.2f} nN s (sum {ev['impulse'].sum() * 1e6:.3f} µN s), "
+                  f"energy median {np.median(ev['energy']) * 1e6:.1f} µJ (sum {ev['energy'].sum() * 1e3:.3f} mJ), "
+                  f"travel median {np.median(ev['travel']) * 1e6:.1f} µm, r0 median {np.median(ev['r0']) * 1e6:.0f} µm",
+                  file=out)
+            res["events"] = {k: v.tolist() for k, v in ev.items()}
         res["sources"] = {"n": int(sources.shape[0]), "T_s_median": float(np.median(Ts)),
                           "p_s_median_Pa": float(np.median(ps)), "F_i_median_N": float(np.median(F)),
                           "Q_i_median_W": float(np.median(q))}
