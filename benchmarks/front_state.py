@@ -268,7 +268,12 @@ def read_hook(log_dir):
     ev = np.concatenate(ev) if ev else np.zeros(0)
     sr = np.concatenate(sr) if sr else np.zeros(0)
     ne, ns = len(EVAL_COLS), len(SOURCE_COLS)
-    return ev[: ev.size // ne * ne].reshape(-1, ne), sr[: sr.size // ns * ns].reshape(-1, ns)
+    ev = ev[: ev.size // ne * ne].reshape(-1, ne)
+    sr = sr[: sr.size // ns * ns].reshape(-1, ns)
+    # a run still going: the two files are flushed apart; keep the evaluations whose sources are in
+    cum = np.cumsum(ev[:, 4].astype(np.int64))
+    k = int(np.searchsorted(cum, sr.shape[0], side="right"))
+    return ev[:k], sr[: int(cum[k - 1]) if k else 0]
 
 
 def step_series(evals):
@@ -320,7 +325,7 @@ def source_events(evals, sources, dx, link=0.5):
     Quarter-plate values (one particle each). Returns a dict of arrays."""
     rows, w = step_series(evals)
     if sources.shape[0] == 0 or rows.shape[0] == 0:
-        return {k: np.zeros(0) for k in ("duration", "impulse", "energy", "steps", "z0", "r0", "travel")}
+        return {k: np.zeros(0) for k in ("t0", "duration", "impulse", "energy", "steps", "z0", "r0", "travel", "dz")}
     t_rows = rows[:, 0]
     # sources of the step's last evaluation only (the hook writes them for every evaluation)
     # the hook writes n_sources rows per evaluation, in order: each row's evaluation
@@ -346,7 +351,7 @@ def source_events(evals, sources, dx, link=0.5):
                 if dd < bd:
                     best, bd = k, dd
             if best is None:
-                e = {"start": row[1:4].copy(), "last": row[1:4].copy(), "duration": 0.0, "impulse": 0.0,
+                e = {"t0": t, "start": row[1:4].copy(), "last": row[1:4].copy(), "duration": 0.0, "impulse": 0.0,
                      "energy": 0.0, "steps": 0}
             else:
                 used.add(best)
@@ -360,16 +365,19 @@ def source_events(evals, sources, dx, link=0.5):
         events += [e for k, e in enumerate(open_) if k not in used]
         open_ = nxt
     events += open_
-    return {"duration": np.array([e["duration"] for e in events]),
+    events.sort(key=lambda e: e["t0"])
+    return {"t0": np.array([e["t0"] for e in events]),
+            "duration": np.array([e["duration"] for e in events]),
             "impulse": np.array([e["impulse"] for e in events]),
             "energy": np.array([e["energy"] for e in events]),
             "steps": np.array([e["steps"] for e in events]),
             "z0": np.array([e["start"][2] for e in events]),
             "r0": np.array([math.hypot(e["start"][0], e["start"][1]) for e in events]),
-            "travel": np.array([float(np.linalg.norm(e["last"] - e["start"])) for e in events])}
+            "travel": np.array([float(np.linalg.norm(e["last"] - e["start"])) for e in events]),
+            "dz": np.array([e["last"][2] - e["start"][2] for e in events])}
 
 
-def report_steps(folder, log_dir, *, bin_s=5e-5, out=sys.stdout) -> dict:
+def report_steps(folder, log_dir, *, bin_s=5e-5, events_table=False, out=sys.stdout) -> dict:
     """Print the per-step recoil records of a hooked run as time means per bin."""
     folder = Path(folder)
     c = run_constants(folder)
@@ -412,6 +420,12 @@ def report_steps(folder, log_dir, *, bin_s=5e-5, out=sys.stdout) -> dict:
                   f"travel median {np.median(ev['travel']) * 1e6:.1f} µm, r0 median {np.median(ev['r0']) * 1e6:.0f} µm",
                   file=out)
             res["events"] = {k: v.tolist() for k, v in ev.items()}
+            if events_table:
+                print("event  t0[us]  dur[us]  steps  r0[um]  z0[um]  dz[um]  impulse[nNs]  energy[uJ]", file=out)
+                for k in range(ev["t0"].size):
+                    print(f"{k:5d} {ev['t0'][k] * 1e6:7.1f} {ev['duration'][k] * 1e6:7.2f} {int(ev['steps'][k]):6d} "
+                          f"{ev['r0'][k] * 1e6:6.0f} {ev['z0'][k] * 1e6:7.0f} {ev['dz'][k] * 1e6:7.1f} "
+                          f"{ev['impulse'][k] * 1e9:12.2f} {ev['energy'][k] * 1e6:10.1f}", file=out)
         res["sources"] = {"n": int(sources.shape[0]), "T_s_median": float(np.median(Ts)),
                           "p_s_median_Pa": float(np.median(ps)), "F_i_median_N": float(np.median(F)),
                           "Q_i_median_W": float(np.median(q))}
@@ -428,6 +442,7 @@ def main(argv=None) -> int:
     ap.add_argument("--log", action="append", help="the hook's folder for each DIR (default DIR/front_log)")
     ap.add_argument("--bin", type=float, default=5e-5, help="time bin of --steps, s")
     ap.add_argument("--no-frames", action="store_true", help="skip the frame table")
+    ap.add_argument("--events", action="store_true", help="with --steps: one line per evaporation event")
     a = ap.parse_args(argv)
     dump = {}
     for k, f in enumerate(a.folders):
@@ -436,7 +451,7 @@ def main(argv=None) -> int:
             entry["frames"] = [asdict(r) for r in report(f, tip=a.tip)]
         if a.steps:
             log = a.log[k] if a.log else Path(str(f).rstrip("/") + "_log")
-            entry["steps"] = report_steps(f, log, bin_s=a.bin)
+            entry["steps"] = report_steps(f, log, bin_s=a.bin, events_table=a.events)
         dump[str(f)] = entry
     if a.json:
         Path(a.json).write_text(json.dumps(dump, indent=1))
