@@ -377,6 +377,38 @@ def source_events(evals, sources, dx, link=0.5):
             "dz": np.array([e["last"][2] - e["start"][2] for e in events])}
 
 
+def read_column(log_dir):
+    """(k, 14) float64 of the hook's axis-column records (``COLUMN_COLS`` of
+    ``benchmarks/front_hook/sitecustomize.py``), the last evaluation of each step only."""
+    files = sorted(Path(log_dir).glob("column.*.f64"))
+    if not files:
+        return np.zeros((0, 14))
+    c = np.concatenate([np.fromfile(f, dtype=np.float64) for f in files])
+    c = c[: c.size // 14 * 14].reshape(-1, 14)
+    return c[np.r_[c[1:, 1] != c[:-1, 1], True]] if c.shape[0] else c
+
+
+def column_layers(col, dx, h_ev0):
+    """The axis column's layers, one per change of its highest particle: whenever the highest
+    z drops by more than dx/2 from one step to the next, the particle that was highest left
+    (it was taken away, or it moved down past the next). Per layer: t (s), layers dropped
+    (round(Δz/dx)), the leaving particle's last h − h_ev0 (J/kg), phase and v_z (m/s), and
+    the new highest particle's h − h_ev0 and phase at that step (its state when uncovered).
+    Returns a dict of arrays."""
+    out = {k: [] for k in ("t", "dropped", "left_dh", "left_phase", "left_vz", "new_dh", "new_phase")}
+    for k in range(1, col.shape[0]):
+        z0, z1 = col[k - 1, 2], col[k, 2]
+        if np.isfinite(z0) and np.isfinite(z1) and z0 - z1 > 0.5 * dx:
+            out["t"].append(col[k, 0])
+            out["dropped"].append(round((z0 - z1) / dx))
+            out["left_dh"].append(col[k - 1, 3] - h_ev0)
+            out["left_phase"].append(col[k - 1, 4])
+            out["left_vz"].append(col[k - 1, 5])
+            out["new_dh"].append(col[k, 3] - h_ev0)
+            out["new_phase"].append(col[k, 4])
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
 def report_steps(folder, log_dir, *, bin_s=5e-5, events_table=False, out=sys.stdout) -> dict:
     """Print the per-step recoil records of a hooked run as time means per bin."""
     folder = Path(folder)
@@ -403,6 +435,16 @@ def report_steps(folder, log_dir, *, bin_s=5e-5, events_table=False, out=sys.std
           f"{tot['Qs_W'][0]:6.1f} {tot['P_W'][0]:6.1f} {tot['Qs_over_P'][0]:5.3f} {tot['n_sources'][0]:7.2f} "
           f"{tot['f_any'][0]:6.3f} {tot['n_plateau'][0]:7.1f}", file=out)
     res = {"bins": {k: v.tolist() for k, v in m.items()}, "all": {k: float(v[0]) for k, v in tot.items()}}
+    col = read_column(log_dir)
+    if col.shape[0]:
+        lay = column_layers(col, c["dx"], c["h_ev0"])
+        res["layers"] = {k: v.tolist() for k, v in lay.items()}
+        print("axis column: t[us] dropped | leaving particle h-hev0[kJ/kg] phase vz[m/s] | "
+              "uncovered particle h-hev0[kJ/kg] phase", file=out)
+        for k in range(lay["t"].size):
+            print(f"  {lay['t'][k] * 1e6:7.1f} {int(lay['dropped'][k]):2d} | {lay['left_dh'][k] * 1e-3:7.0f} "
+                  f"{int(lay['left_phase'][k])} {lay['left_vz'][k]:6.2f} | {lay['new_dh'][k] * 1e-3:7.0f} "
+                  f"{int(lay['new_phase'][k])}", file=out)
     if sources.shape[0]:
         Ts, F, q = sources[:, 6], sources[:, 5], sources[:, 4]
         A = c["dx"] ** 2

@@ -17,12 +17,19 @@ one, docs/results.md, ninth pass).
 * ``F_N``: Σ_i F_i = ``last_force_N``; ``Qs_W``: Σ_i Q_s,i = ``last_vapour_kg_s`` H_v.
 * ``P_W``: Σ_j q_source_j m_j over the real rows (the laser power deposited, quarter plate).
 * ``n_plateau``: real liquid rows on the evaporation plateau (h_ev0 ≤ h < h_ev1).
+
+With ``FRONT_COLUMN_DX`` set too (the run's dx in m), every evaluation also appends to
+``DIR/column.PID.f64`` one row of ``COLUMN_COLS``: the three highest matter particles of the
+axis column (real rows with x² + y² < (0.8 dx)², the particle nearest the beam axis of each
+layer on the quarter plate), each as z (m), h (J/kg), phase, v_z (m/s), highest first
+(NaN where the column has fewer).
 """
 
 import os
 
 EVAL_COLS = ("t", "dt", "steps", "n_real", "n_sources", "F_N", "Fz_N", "Qs_W", "P_W", "n_plateau")
 SOURCE_COLS = ("t", "x", "y", "z", "q_s_W", "F_N", "T_s_K", "m_kg", "dh_Wkg", "q_source_Wkg")
+COLUMN_COLS = ("t", "steps") + tuple(f"{q}{k}" for k in (1, 2, 3) for q in ("z", "h", "phase", "vz"))
 
 if os.environ.get("FRONT_LOG"):
     import numpy as np
@@ -34,6 +41,7 @@ if os.environ.get("FRONT_LOG"):
         _rp = None
     if _rp is not None:
         _out = os.environ["FRONT_LOG"]
+        _col_dx = float(os.environ.get("FRONT_COLUMN_DX", "0"))
         os.makedirs(_out, exist_ok=True)
         _orig = _rp.RecoilPressure.add_rates
         _files = {}
@@ -69,6 +77,15 @@ if os.environ.get("FRONT_LOG"):
                 rows = np.column_stack([np.full(src.size, sim.t), x[:, 0], x[:, 1], x[:, -1], q, F,
                                         self.T_surface[src], p.m[src], dh[src], p.q_source[src]])
                 _f("sources").write(np.ascontiguousarray(rows, dtype=np.float64).tobytes())
+            if _col_dx > 0.0:
+                x = p.x[:n_real]
+                col = np.flatnonzero((x[:, 0] ** 2 + x[:, 1] ** 2 < (0.8 * _col_dx) ** 2) & (p.kind[:n_real] == 0))
+                col = col[np.argsort(-x[col, -1])][:3]
+                crow = np.full(len(COLUMN_COLS), np.nan)
+                crow[0], crow[1] = sim.t, sim.stats.steps
+                for k, i in enumerate(col):
+                    crow[2 + 4 * k: 6 + 4 * k] = (x[i, -1], p.h[i], p.phase[i], p.v[i, -1])
+                _f("column").write(crow.tobytes())
             if sim.stats.steps % 200 == 0:
                 for fh in _files.values():
                     fh.flush()
