@@ -468,6 +468,19 @@ def report_steps(folder, log_dir, *, bin_s=5e-5, events_table=False, out=sys.std
                     print(f"{k:5d} {ev['t0'][k] * 1e6:7.1f} {ev['duration'][k] * 1e6:7.2f} {int(ev['steps'][k]):6d} "
                           f"{ev['r0'][k] * 1e6:6.0f} {ev['z0'][k] * 1e6:7.0f} {ev['dz'][k] * 1e6:7.1f} "
                           f"{ev['impulse'][k] * 1e9:12.2f} {ev['energy'][k] * 1e6:10.1f}", file=out)
+            ax = ev["r0"] < 1.2 * c["dx"]   # the axis column's particle (0.71 dx off the axis; the next 1.58 dx)
+            if ax.sum() >= 2:
+                t0, dur, z0 = ev["t0"][ax], ev["duration"][ax], ev["z0"][ax]
+                gaps = t0[1:] - (t0[:-1] + dur[:-1])
+                layers = (z0[0] - z0[-1]) / c["dx"]
+                cycle = (t0[-1] - t0[1]) / ((z0[1] - z0[-1]) / c["dx"]) if z0[1] - z0[-1] > 0.5 * c["dx"] else math.nan
+                print(f"axis events {int(ax.sum())} over {layers:.1f} layers; from the second on "
+                      f"{(t0[-1] - t0[1]) * 1e6:.1f} µs for {(z0[1] - z0[-1]) / c['dx']:.1f} layers: "
+                      f"{cycle * 1e6:.1f} µs per layer; durations [µs] "
+                      + " ".join(f"{d * 1e6:.1f}" for d in dur) + "; gaps (start − previous end) [µs] "
+                      + " ".join(f"{g * 1e6:.1f}" for g in gaps), file=out)
+                res["axis"] = {"t0": t0.tolist(), "duration": dur.tolist(), "z0": z0.tolist(),
+                               "gaps": gaps.tolist(), "cycle_s": cycle}
         res["sources"] = {"n": int(sources.shape[0]), "T_s_median": float(np.median(Ts)),
                           "p_s_median_Pa": float(np.median(ps)), "F_i_median_N": float(np.median(F)),
                           "Q_i_median_W": float(np.median(q))}
