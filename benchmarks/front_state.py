@@ -409,11 +409,16 @@ def column_layers(col, dx, h_ev0):
     return {k: np.asarray(v) for k, v in out.items()}
 
 
-def report_steps(folder, log_dir, *, bin_s=5e-5, events_table=False, out=sys.stdout) -> dict:
+def report_steps(folder, log_dir, *, bin_s=5e-5, events_table=False, until=None, out=sys.stdout) -> dict:
     """Print the per-step recoil records of a hooked run as time means per bin."""
     folder = Path(folder)
     c = run_constants(folder)
     evals, sources = read_hook(log_dir)
+    if until is not None and evals.shape[0]:
+        owner = np.repeat(np.arange(evals.shape[0]), evals[:, 4].astype(np.int64))
+        keep = evals[:, 0] <= until
+        sources = sources[keep[owner]]
+        evals = evals[keep]
     if evals.shape[0] == 0:
         print(f"{log_dir}: no records", file=out)
         return {}
@@ -436,6 +441,8 @@ def report_steps(folder, log_dir, *, bin_s=5e-5, events_table=False, out=sys.std
           f"{tot['f_any'][0]:6.3f} {tot['n_plateau'][0]:7.1f}", file=out)
     res = {"bins": {k: v.tolist() for k, v in m.items()}, "all": {k: float(v[0]) for k, v in tot.items()}}
     col = read_column(log_dir)
+    if until is not None and col.shape[0]:
+        col = col[col[:, 0] <= until]
     if col.shape[0]:
         lay = column_layers(col, c["dx"], c["h_ev0"])
         res["layers"] = {k: v.tolist() for k, v in lay.items()}
@@ -498,6 +505,7 @@ def main(argv=None) -> int:
     ap.add_argument("--bin", type=float, default=5e-5, help="time bin of --steps, s")
     ap.add_argument("--no-frames", action="store_true", help="skip the frame table")
     ap.add_argument("--events", action="store_true", help="with --steps: one line per evaporation event")
+    ap.add_argument("--until", type=float, help="with --steps: the records up to this time only, s")
     a = ap.parse_args(argv)
     dump = {}
     for k, f in enumerate(a.folders):
@@ -506,7 +514,7 @@ def main(argv=None) -> int:
             entry["frames"] = [asdict(r) for r in report(f, tip=a.tip)]
         if a.steps:
             log = a.log[k] if a.log else Path(str(f).rstrip("/") + "_log")
-            entry["steps"] = report_steps(f, log, bin_s=a.bin, events_table=a.events)
+            entry["steps"] = report_steps(f, log, bin_s=a.bin, events_table=a.events, until=a.until)
         dump[str(f)] = entry
     if a.json:
         Path(a.json).write_text(json.dumps(dump, indent=1))
