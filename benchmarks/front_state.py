@@ -221,7 +221,8 @@ def run_constants(folder: Path) -> dict:
     mat = load_material(load_scene(path).material_path())
     return {"dx": dx, "support": 2.0 * h, "r_spot": 0.5 * float(resolved["laser"]["spot_diameter_m"]),
             "factor": 2 ** len(planes), "axes": tuple({"x": 0, "y": 1}[p] for p in planes),
-            "h_ev0": float(thermo_params(mat)[H_EV0]), "H_v": float(mat.H_v), "m_v": float(mat.m_v)}
+            "h_ev0": float(thermo_params(mat)[H_EV0]), "H_v": float(mat.H_v), "m_v": float(mat.m_v),
+            "rho0": float((resolved.get("fluid") or {}).get("rho0") or mat.rho_s)}
 
 
 def report(folder, *, tip=2.0, out=sys.stdout) -> list[FrameState]:
@@ -395,7 +396,7 @@ def column_layers(col, dx, h_ev0):
     (round(Δz/dx)), the leaving particle's last h − h_ev0 (J/kg), phase and v_z (m/s), and
     the new highest particle's h − h_ev0 and phase at that step (its state when uncovered).
     Returns a dict of arrays."""
-    out = {k: [] for k in ("t", "dropped", "left_dh", "left_phase", "left_vz", "new_dh", "new_phase")}
+    out = {k: [] for k in ("t", "dropped", "left_dh", "left_phase", "left_vz", "new_dh", "new_phase", "new_z")}
     for k in range(1, col.shape[0]):
         z0, z1 = col[k - 1, 2], col[k, 2]
         if np.isfinite(z0) and np.isfinite(z1) and z0 - z1 > 0.5 * dx:
@@ -406,6 +407,23 @@ def column_layers(col, dx, h_ev0):
             out["left_vz"].append(col[k - 1, 5])
             out["new_dh"].append(col[k, 3] - h_ev0)
             out["new_phase"].append(col[k, 4])
+            out["new_z"].append(col[k, 2])
+    # each uncovered particle's life as the column's top: heating to h_ev0, then evaporating
+    out["t_heat"], out["t_evap"], out["heat_rate"] = [], [], []
+    drops = list(out["t"])
+    for k, t_up in enumerate(drops):
+        t_next = drops[k + 1] if k + 1 < len(drops) else math.inf
+        seg = col[(col[:, 0] >= t_up) & (col[:, 0] < t_next)]
+        hot = np.flatnonzero(seg[:, 3] >= h_ev0)
+        if hot.size and math.isfinite(t_next):
+            t_ev = seg[hot[0], 0]
+            out["t_heat"].append(t_ev - t_up)
+            out["t_evap"].append(t_next - t_ev)
+            out["heat_rate"].append(-out["new_dh"][k] / (t_ev - t_up) if t_ev > t_up else math.nan)
+        else:
+            out["t_heat"].append(math.nan)
+            out["t_evap"].append(math.nan)
+            out["heat_rate"].append(math.nan)
     return {k: np.asarray(v) for k, v in out.items()}
 
 
@@ -447,11 +465,16 @@ def report_steps(folder, log_dir, *, bin_s=5e-5, events_table=False, until=None,
         lay = column_layers(col, c["dx"], c["h_ev0"])
         res["layers"] = {k: v.tolist() for k, v in lay.items()}
         print("axis column: t[us] dropped | leaving particle h-hev0[kJ/kg] phase vz[m/s] | "
-              "uncovered particle h-hev0[kJ/kg] phase", file=out)
+              "uncovered particle h-hev0[kJ/kg] phase | then to h_ev0 [us], mean dh/dt [W/kg], "
+              "evaporating until it leaves [us] | its z [um], net intensity m dh/dt / dx^2 = rho0 dx dh/dt "
+              "[W/m^2] (rho0 from the scene: a solid particle's mass is rho0 dx^3)", file=out)
+        rho0 = c["rho0"]
         for k in range(lay["t"].size):
             print(f"  {lay['t'][k] * 1e6:7.1f} {int(lay['dropped'][k]):2d} | {lay['left_dh'][k] * 1e-3:7.0f} "
                   f"{int(lay['left_phase'][k])} {lay['left_vz'][k]:6.2f} | {lay['new_dh'][k] * 1e-3:7.0f} "
-                  f"{int(lay['new_phase'][k])}", file=out)
+                  f"{int(lay['new_phase'][k])} | {lay['t_heat'][k] * 1e6:5.1f} {lay['heat_rate'][k]:9.3g} "
+                  f"{lay['t_evap'][k] * 1e6:5.1f} | {lay['new_z'][k] * 1e6:6.0f} "
+                  f"{rho0 * c['dx'] * lay['heat_rate'][k]:9.3g}", file=out)
     if sources.shape[0]:
         Ts, F, q = sources[:, 6], sources[:, 5], sources[:, 4]
         A = c["dx"] ** 2
