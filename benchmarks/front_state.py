@@ -386,6 +386,12 @@ def read_column(log_dir):
         return np.zeros((0, 14))
     c = np.concatenate([np.fromfile(f, dtype=np.float64) for f in files])
     c = c[: c.size // 14 * 14].reshape(-1, 14)
+    qf = sorted(Path(log_dir).glob("column_q.*.f64"))
+    if qf:   # q_source and dh of the same three particles, row for row: appended as columns 14-19
+        q = np.concatenate([np.fromfile(f, dtype=np.float64) for f in qf])
+        q = q[: q.size // 8 * 8].reshape(-1, 8)
+        k = min(q.shape[0], c.shape[0])
+        c = np.hstack([c[:k], q[:k, 2:]])
     return c[np.r_[c[1:, 1] != c[:-1, 1], True]] if c.shape[0] else c
 
 
@@ -409,7 +415,7 @@ def column_layers(col, dx, h_ev0):
             out["new_phase"].append(col[k, 4])
             out["new_z"].append(col[k, 2])
     # each uncovered particle's life as the column's top: heating to h_ev0, then evaporating
-    out["t_heat"], out["t_evap"], out["heat_rate"] = [], [], []
+    out["t_heat"], out["t_evap"], out["heat_rate"], out["q_heat"], out["dh_heat"] = [], [], [], [], []
     drops = list(out["t"])
     for k, t_up in enumerate(drops):
         t_next = drops[k + 1] if k + 1 < len(drops) else math.inf
@@ -420,7 +426,17 @@ def column_layers(col, dx, h_ev0):
             out["t_heat"].append(t_ev - t_up)
             out["t_evap"].append(t_next - t_ev)
             out["heat_rate"].append(-out["new_dh"][k] / (t_ev - t_up) if t_ev > t_up else math.nan)
+            if col.shape[1] > 14 and hot[0] > 0:   # mean laser source and heating rate while it heats
+                heat = seg[: hot[0]]
+                w = np.diff(seg[: hot[0] + 1, 0])
+                out["q_heat"].append(float(np.sum(heat[:, 14] * w) / np.sum(w)))
+                out["dh_heat"].append(float(np.sum(heat[:, 15] * w) / np.sum(w)))
+            else:
+                out["q_heat"].append(math.nan)
+                out["dh_heat"].append(math.nan)
         else:
+            out["q_heat"].append(math.nan)
+            out["dh_heat"].append(math.nan)
             out["t_heat"].append(math.nan)
             out["t_evap"].append(math.nan)
             out["heat_rate"].append(math.nan)
@@ -467,14 +483,16 @@ def report_steps(folder, log_dir, *, bin_s=5e-5, events_table=False, until=None,
         print("axis column: t[us] dropped | leaving particle h-hev0[kJ/kg] phase vz[m/s] | "
               "uncovered particle h-hev0[kJ/kg] phase | then to h_ev0 [us], mean dh/dt [W/kg], "
               "evaporating until it leaves [us] | its z [um], net intensity m dh/dt / dx^2 = rho0 dx dh/dt "
-              "[W/m^2] (rho0 from the scene: a solid particle's mass is rho0 dx^3)", file=out)
+              "[W/m^2] (rho0 from the scene: a solid particle's mass is rho0 dx^3) | with the q_source "
+              "records: laser rho0 dx <q_source> and recorded rho0 dx <dh> while it heats [W/m^2]", file=out)
         rho0 = c["rho0"]
         for k in range(lay["t"].size):
             print(f"  {lay['t'][k] * 1e6:7.1f} {int(lay['dropped'][k]):2d} | {lay['left_dh'][k] * 1e-3:7.0f} "
                   f"{int(lay['left_phase'][k])} {lay['left_vz'][k]:6.2f} | {lay['new_dh'][k] * 1e-3:7.0f} "
                   f"{int(lay['new_phase'][k])} | {lay['t_heat'][k] * 1e6:5.1f} {lay['heat_rate'][k]:9.3g} "
                   f"{lay['t_evap'][k] * 1e6:5.1f} | {lay['new_z'][k] * 1e6:6.0f} "
-                  f"{rho0 * c['dx'] * lay['heat_rate'][k]:9.3g}", file=out)
+                  f"{rho0 * c['dx'] * lay['heat_rate'][k]:9.3g} | {rho0 * c['dx'] * lay['q_heat'][k]:9.3g} "
+                  f"{rho0 * c['dx'] * lay['dh_heat'][k]:9.3g}", file=out)
     if sources.shape[0]:
         Ts, F, q = sources[:, 6], sources[:, 5], sources[:, 4]
         A = c["dx"] ** 2

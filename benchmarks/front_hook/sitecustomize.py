@@ -22,7 +22,9 @@ With ``FRONT_COLUMN_DX`` set too (the run's dx in m), every evaluation also appe
 ``DIR/column.PID.f64`` one row of ``COLUMN_COLS``: the three highest matter particles of the
 axis column (real rows with x² + y² < (0.8 dx)², the particle nearest the beam axis of each
 layer on the quarter plate), each as z (m), h (J/kg), phase, v_z (m/s), highest first
-(NaN where the column has fewer).
+(NaN where the column has fewer), and to ``DIR/column_q.PID.f64`` one row of ``COLUMN_Q_COLS``:
+the same three particles' laser source q_source (W/kg) and total heating rate dh (W/kg, laser
+and conduction, as the recoil term sees it).
 """
 
 import os
@@ -30,6 +32,7 @@ import os
 EVAL_COLS = ("t", "dt", "steps", "n_real", "n_sources", "F_N", "Fz_N", "Qs_W", "P_W", "n_plateau")
 SOURCE_COLS = ("t", "x", "y", "z", "q_s_W", "F_N", "T_s_K", "m_kg", "dh_Wkg", "q_source_Wkg")
 COLUMN_COLS = ("t", "steps") + tuple(f"{q}{k}" for k in (1, 2, 3) for q in ("z", "h", "phase", "vz"))
+COLUMN_Q_COLS = ("t", "steps") + tuple(f"{q}{k}" for k in (1, 2, 3) for q in ("q_source", "dh"))
 
 if os.environ.get("FRONT_LOG"):
     import numpy as np
@@ -82,10 +85,14 @@ if os.environ.get("FRONT_LOG"):
                 col = np.flatnonzero((x[:, 0] ** 2 + x[:, 1] ** 2 < (0.8 * _col_dx) ** 2) & (p.kind[:n_real] == 0))
                 col = col[np.argsort(-x[col, -1])][:3]
                 crow = np.full(len(COLUMN_COLS), np.nan)
+                qrow = np.full(len(COLUMN_Q_COLS), np.nan)
                 crow[0], crow[1] = sim.t, sim.stats.steps
+                qrow[0], qrow[1] = sim.t, sim.stats.steps
                 for k, i in enumerate(col):
                     crow[2 + 4 * k: 6 + 4 * k] = (x[i, -1], p.h[i], p.phase[i], p.v[i, -1])
+                    qrow[2 + 2 * k: 4 + 2 * k] = (p.q_source[i], dh[i])
                 _f("column").write(crow.tobytes())
+                _f("column_q").write(qrow.tobytes())
             if sim.stats.steps % 200 == 0:
                 for fh in _files.values():
                     fh.flush()
