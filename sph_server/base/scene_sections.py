@@ -244,6 +244,17 @@ class SolverConfig:
         the solid's elastic wave limits every step.  "auto": up to 256, so that the melt's
         own limits set dt.  The substeps taken are in ``summary.json``'s
         ``stability.solid_substeps`` (max, mean).
+    solid_formulation : str — the elastic solid's substep (with ``solid_substeps`` > 1 or
+        "auto"): "updated" (default: the rate form of ``sph_server.solid.elastic_solid``,
+        velocity gradient, Jaumann rate, continuity, artificial stress) or
+        "total_lagrangian" (``sph_server.solid.total_lagrangian``: deformation gradient of a
+        reference configuration updated at every neighbour build and phase change, St
+        Venant-Kirchhoff stress with the thermal strain, Kelvin-Voigt damping from
+        ``[physics] solid_viscosity``, hourglass control; a cheaper pair loop).  Needs
+        substeps (refused with ``solid_substeps = 1``).
+    solid_hourglass : float — gamma >= 0 of the total-Lagrangian hourglass control
+        [Ganzenmueller15] (read with ``solid_formulation = "total_lagrangian"`` only).
+        Default 0.1.
     solid_mass_scaling : float — inertia scaling s > 0 of an elastic solid (default 1: the
         exact dynamics): its inertial density is s rho_s, its waves sqrt(s) slower, its
         statics unchanged (``sph_server.solid.elastic_solid``; ``stability.solid_mass_scaling``).
@@ -280,6 +291,8 @@ class SolverConfig:
     conduction: str = "corrected"
     solid_substeps: int | str = 1
     solid_mass_scaling: float = 1.0
+    solid_formulation: str = "updated"
+    solid_hourglass: float = 0.1
     solid_conduction_tolerance: float = 0.0
     solid_conduction_density_tolerance: float | None = None
 
@@ -314,6 +327,14 @@ class SolverConfig:
         sub = self.solid_substeps
         if sub != "auto" and not (isinstance(sub, int) and sub >= 1):
             err("solid_substeps", f"must be an integer >= 1 or \"auto\", got {sub!r}")
+        if self.solid_formulation not in ("updated", "total_lagrangian"):
+            err("solid_formulation", f"must be 'updated' or 'total_lagrangian', got "
+                f"{self.solid_formulation!r}")
+        if self.solid_formulation == "total_lagrangian" and sub == 1:
+            err("solid_formulation", "'total_lagrangian' is a substep: it needs "
+                "solid_substeps > 1 or \"auto\"")
+        if not (self.solid_hourglass >= 0 and math.isfinite(self.solid_hourglass)):
+            err("solid_hourglass", f"must be >= 0 and finite, got {self.solid_hourglass}")
         if not self.solid_mass_scaling > 0:
             err("solid_mass_scaling", f"must be > 0 (1: no scaling), got {self.solid_mass_scaling}")
         tol = self.solid_conduction_tolerance

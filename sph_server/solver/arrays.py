@@ -105,6 +105,12 @@ class ArraysMixin:
             self.moving = np.empty(n, dtype=np.int8)
             self.fixed = np.empty(n, dtype=np.bool_)
             self.p_wall = np.empty(n) if self.fluid_on else _EMPTY1
+            if self.tl:
+                for name in ("F_prev", "F_cur"):
+                    grow(name, (n, dim, dim))
+                grow("tl_in_ref", (n,), np.int8)
+                self.tl_Q = np.zeros((n, dim, dim))
+                self.tl_ref = None  # row count or order changed: rebuilt at the masks
             if self.multirate:
                 grow("a_fast", (n, dim))
                 grow("drho_fast", (n,))
@@ -152,6 +158,11 @@ class ArraysMixin:
             np.logical_or(self.mobile.view(bool), self.solid.view(bool),
                           out=self.moving.view(bool))
             np.logical_not(self.moving.view(bool), out=self.fixed)
+            if self.tl and self.nbr_start is not None and self.nbr_start.shape[0] == p.n + 1:
+                # a new reference at every build and every change of the solid set
+                if (self.tl_ref is None or self._tl_builds != self.stats.neighbour_builds
+                        or not np.array_equal(self.tl_in_ref, self.solid)):
+                    self._tl_update_reference()
         self._anything_moves = bool(np.any(self.moving))
 
     # ------------------------------------------------------------------ hooks

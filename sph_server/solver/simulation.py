@@ -62,6 +62,7 @@ import numpy as np
 
 from sph_server.solid.elastic_solid import (PAIRS_INTERNAL, SUPPORT_CODES, elastic_moduli, elastic_stress,
                                          solid_internal_rates_3d, solid_rates)
+from sph_server.solid.total_lagrangian import carry_deformation, tl_momentum, tl_reference, tl_stress
 from sph_server.solver.arrays import _EMPTY1, _EMPTY2, _EMPTY3, ArraysMixin, _with_ghost_rows
 from sph_server.solver.integrator import SERIAL_BELOW_ROWS, SolverError, serial_below
 from sph_server.solver.step import StepMixin
@@ -223,6 +224,21 @@ class Simulation(ArraysMixin, StepMixin):
         #: most solid substeps per melt step (1: none, the solid's dt limits every step)
         self.substeps_cap = AUTO_SOLID_SUBSTEPS if n_sub == "auto" else int(n_sub)
         self.multirate = self.elastic and self.substeps_cap > 1
+        #: ``[solver] solid_formulation = "total_lagrangian"``: the substeps' fast rates from
+        #: ``sph_server.solid.total_lagrangian`` (reference pairs ``tl_ref``, F_prev, F_cur)
+        self.tl = self.multirate and sc.solver.solid_formulation == "total_lagrangian"
+        if self.tl:
+            if self.ghosts is not None:
+                from sph_server.base.scene import SceneError
+
+                raise SceneError(f"{sc.path}: solver.solid_formulation = 'total_lagrangian' "
+                                 "does not run with domain.symmetry yet")
+            self.hourglass = sc.solver.solid_hourglass
+            self.E_solid = mat.E
+            # Kelvin-Voigt nu = alpha c h / (2 (dim + 2)) of the scaled material's c (as Pi)
+            self.nu_solid = self.alpha_solid * self.c_solid_av * self.h / (2.0 * (self.dim + 2))
+            self.tl_ref = None
+            self._tl_builds = -1
 
     @_with_ghost_rows
     def _initialise(self):
@@ -360,7 +376,8 @@ class Simulation(ArraysMixin, StepMixin):
         self._wall_rows = None
         n_old = self._n_alloc
         for name in ("a", "drho", "dh", "k", "c", "S", "dS", "rho_free", "T_free",
-                     "join_pending", "w_ref", "a_fast", "drho_fast"):
+                     "join_pending", "w_ref", "a_fast", "drho_fast", "F_prev", "F_cur",
+                     "tl_in_ref"):
             arr = getattr(self, name, None)
             if arr is not None and arr.shape[0] == n_old and n_old > 0:
                 setattr(self, name, arr[order])
@@ -482,9 +499,40 @@ class Simulation(ArraysMixin, StepMixin):
     def _solid_stress(self):
         """Elastic pressure (into ``p.p``), total and artificial stress of the solid rows."""
         p = self.particles
+        if self.tl:  # the TL stress at the particles' T (p, S, rho; F_cur, Q)
+            with serial_below(self.n_solid, SERIAL_BELOW_ROWS):
+                self._tl_stress(p.T)
+            return
         with serial_below(self.n_solid, SERIAL_BELOW_ROWS):  # per-particle: see integrator
             elastic_stress(p.rho, self.S, p.T, self.solid, self.rho_free, self.T_free,
                            self.c2_solid, self.alpha_lin, self.eps_as, p.p, self.sig, self.R_as)
+
+    def _tl_stress(self, T):
+        """TL deformation gradient and stresses of the solid rows at temperature T (n,) K."""
+        p = self.particles
+        ref = self.tl_ref
+        tl_stress(self.solid, ref["isolated"], p.x, p.v, T, p.m, self.rho_free, self.T_free,
+                  self.F_prev, ref["start"], ref["idx"], ref["g_own"], self.K, self.mu,
+                  self.alpha_lin, self.nu_solid, self.F_cur, self.tl_Q, p.p, self.S, p.rho)
+
+    def _tl_update_reference(self):
+        """A new TL reference at the current configuration (``sph_server.solid.total_lagrangian``):
+        ``F_prev = F_cur`` on rows of the old reference that stay solid, I on new solid rows."""
+        p = self.particles
+        carry_deformation(self.tl_in_ref, self.solid, self.F_cur, self.F_prev)
+        (start, idx, X, g_own, g_mir, hg, wall_start, wall_idx,
+         isolated) = tl_reference(self.solid, self.fixed.view(np.int8), p.x, p.m, p.rho,
+                                  self.nbr_start, self.nbr_idx, self.h, self.w_norm,
+                                  self.kernel, self.solid_support == SUPPORT_CODES["clamp"],
+                                  self.E_solid, self.hourglass)
+        self.tl_ref = {"start": start, "idx": idx, "X": X, "g_own": g_own, "g_mir": g_mir,
+                       "hg": hg, "wall_start": wall_start, "wall_idx": wall_idx,
+                       "isolated": isolated}
+        np.copyto(self.tl_in_ref, self.solid)
+        sel = self.solid.view(bool)
+        self.F_cur[sel] = self.F_prev[sel]  # F at the reference itself
+        self._tl_builds = self.stats.neighbour_builds
+        self.stats.tl_references = getattr(self.stats, "tl_references", 0) + 1
 
     def _solid_fast_rates(self, a, drho, dS, T):
         """The solid's own rates (solid-solid and clamp pairs, no melt, no gravity) at its
@@ -495,6 +543,15 @@ class Simulation(ArraysMixin, StepMixin):
         p = self.particles
         # small solids on one thread (threads write rows only: same result, less waiting)
         with serial_below(self.n_solid, SERIAL_BELOW_PAIR_ROWS):
+            if self.tl:
+                self._tl_stress(T)
+                ref = self.tl_ref
+                tl_momentum(self.solid, ref["isolated"], p.x, p.m, self.F_cur, self.tl_Q,
+                            ref["start"], ref["idx"], ref["X"], ref["g_own"], ref["g_mir"],
+                            ref["hg"], ref["wall_start"], ref["wall_idx"], self.h, self.w_norm,
+                            self.kernel, self.w_dp, self.c2_solid, p.rho,
+                            1.0 / self.solid_inertia, a)
+                return
             elastic_stress(p.rho, self.S, T, self.solid, self.rho_free, self.T_free,
                            self.c2_solid, self.alpha_lin, self.eps_as, p.p, self.sig, self.R_as)
             if self.dim == 3:  # the same arithmetic, the sums in scalars (bit for bit)

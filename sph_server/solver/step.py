@@ -13,6 +13,7 @@ import numpy as np
 
 from sph_server.base.neighbours import pair_closing_bound
 from sph_server.solid.elastic_solid import solid_kick, solid_substep_correct, solid_substep_predict
+from sph_server.solid.total_lagrangian import tl_substep_correct, tl_substep_predict
 from sph_server.solver.arrays import _EMPTY1, _with_ghost_rows
 from sph_server.solver.integrator import (SolverError, correct, correct_stress, first_nonfinite,
                                          max_speed_accel, predict, predict_stress, select_dt,
@@ -302,7 +303,16 @@ class StepMixin:
         from sph_server.solver.integrator import SERIAL_BELOW_PAIR_ROWS
 
         with serial_below(self.n_solid, SERIAL_BELOW_PAIR_ROWS):  # as _solid_fast_rates
-            for _ in range(k):
+            for _ in range(k if self.tl else 0):  # total Lagrangian: x and v only
+                tl_substep_predict(p.x, p.v, self.a_fast, self.a, solid, dts, self.v_sub0,
+                                   self.x0, self.disp2)
+                self._solid_fast_rates(self.a_fast_new, self.drho_fast_new, self.dS_new,
+                                       self.T_sub)
+                tl_substep_correct(p.v, self.v_sub0, self.a_fast, self.a_fast_new, self.a,
+                                   solid, dts)
+                self.a_fast, self.a_fast_new = self.a_fast_new, self.a_fast
+                disp2 = max(disp2, float(self.disp2.max()))
+            for _ in range(0 if self.tl else k):
                 solid_substep_predict(p.x, p.v, p.rho, self.S, self.a_fast, self.a,
                                       self.drho_fast, self.dS, solid, dts, self.v_sub0,
                                       self.rho_sub0, self.S_sub0, self.x0, self.disp2)

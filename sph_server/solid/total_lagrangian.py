@@ -1,0 +1,463 @@
+"""Total-Lagrangian substep of the elastic solid (``[solver] solid_formulation = "total_lagrangian"``).
+
+The solid's fast rates (its own stress, the clamp or contact of the walls: what the substeps
+of ``Simulation._multirate_step`` integrate) from the deformation gradient of a reference
+configuration instead of the rate form of ``sph_server.solid.elastic_solid`` (velocity
+gradient, Jaumann rate, continuity, artificial stress).  With the reference positions
+``X``, reference volumes ``V0_j = m_j / rho_j`` (both at the reference's time), the
+kernel-gradient correction of the reference [BonetLok99]
+``B_i = sum_j V0_j X_ji (x) grad0_i W_ij`` and the corrected gradients
+``g_ij = V0_j B_i^-1 grad0_i W_ij`` (``grad0_i W_ij = (1/R) dW/dR X_ij``, R = |X_ij|),
+computed once per reference (:func:`tl_reference`):
+
+* deformation gradient [VRC06, eq. (16)]: ``F_i = [sum_j x_ji (x) g_ij] F_prev_i`` (exact,
+  ``F = A``, for every affine motion ``x = A X + b``, at a free surface too);
+* thermo-elastic second Piola-Kirchhoff stress (St Venant-Kirchhoff with an isotropic
+  thermal strain, K and mu as ``elastic_moduli``, plane stress in 2D):
+  ``E = (F^T F - I)/2``, ``e_th = ((1 + alpha_lin (T - T_free))^2 - 1)/2``,
+  ``S = K (tr E - dim e_th) I + 2 mu (E - tr E / dim I)`` — a free body at uniform T is
+  stress free at exactly ``F = (1 + alpha_lin (T - T_free)) I``, the state the rate form
+  relaxes to (``elastic_solid``: ``rho_ref(T)``);
+* viscous damping in place of Monaghan's Pi of the solid pairs: a Kelvin-Voigt stress
+  ``sigma_v = 2 eta sym(L)``, ``L = dF/dt F^-1``, with ``eta = alpha_solid rho c h /
+  (2 (dim + 2))`` — the shear viscosity ``nu = alpha c h / 8`` (2D), ``alpha c h / 10`` (3D)
+  that Pi represents [Monaghan05, sect. 4.4] (c the P-wave speed, ``sqrt(s) c_p`` with mass
+  scaling, as Pi uses);
+* first Piola-Kirchhoff stress ``P = F S + J sigma_v F^-T`` and momentum [VRC06, eq. (20)]:
+  ``m_i dv_i/dt = sum_j (Q_i g_ij - Q_j g_ji)``, ``Q_i = V0_i P_i F_prev_i^T / J_prev_i``
+  (the stress of the reference configuration) — the force is minus the gradient of the
+  discrete elastic energy ``sum_i V0_i W(F_i)``; per pair no square root, no kernel
+  evaluation, no division; the pair terms are antisymmetric bit for bit (``g_ij`` and
+  ``g_ji`` stored once per pair in both rows), so the solid's momentum is conserved to
+  round-off;
+* hourglass control [Ganzenmueller15, eq. (20)] (its zero-energy modes: particle motions
+  that leave every F unchanged):
+  ``f_i += gamma E V0_i V0_j W0_ij / R^4 [((F_i + F_j)/2 X_ij - x_ij) . x_ij] x_ij``
+  — Ganzenmueller's ``1/2 gamma E V0_i V0_j W0 / R^2 (delta^i + delta^j) x_ij / r`` with
+  ``delta^i = (F_i X_ij - x_ij) . x_ij / r`` and the current distance r replaced by R
+  (small strain: no square root or division per pair); gamma = ``[solver] solid_hourglass``
+  (default 0.1, TrixiParticles' ``PenaltyForceGanzenmueller``); zero for every affine motion;
+* walls (kind 2): ``"clamp"`` — they are reference neighbours (their fixed positions enter
+  F, the face on them is bonded) and a mirror of i: ``Q_j g_ji -> -Q_i g_ij``, F_j = F_i in
+  the hourglass term; ``"contact"`` — not in F, the penalty contact of
+  ``elastic_solid.contact_acceleration`` over the walls of the neighbour list.
+
+Outputs beside the rates, for the melt's walls, the output and the checks: the Cauchy stress
+of the elastic part ``sigma = F S F^T / J`` as pressure ``p = -tr(sigma)/dim`` and deviator
+``S_dev = sigma + p I`` and the density ``rho = rho_free / J`` (``rho_free`` the density of the
+stress-free state at T_free, as in the rate form).
+
+The reference (:func:`tl_reference`) is the configuration at the last reference update:
+every neighbour build (the rows are reordered then) and every change of the solid set
+(melting, solidification).  At an update the deformation so far is kept in
+``F_prev = F`` (the reference's F), so the stress is continuous: an updated reference,
+total-Lagrangian between updates.  A particle that melts leaves the reference (its
+neighbours lose the pair and their correction B is recomputed without it); one that
+solidifies enters with ``F_prev = I`` at its current position, density and temperature —
+stress free in the configuration it froze in, as ``update_solid_state`` and
+``activate_reference_spacing`` make it in the rate form.
+
+References
+----------
+[VRC06] R. Vignjevic, J.R. Reveles, J. Campbell, SPH in a total Lagrangian formalism, CMES 14
+    (2006) 181.
+[Ganzenmueller15] G.C. Ganzenmueller, An hourglass control algorithm for Lagrangian Smooth
+    Particle Hydrodynamics, Comput. Methods Appl. Mech. Engrg. 286 (2015) 87.
+[BonetLok99] J. Bonet, T.-S.L. Lok, Comput. Methods Appl. Mech. Engrg. 180 (1999) 97.
+[Monaghan05] J.J. Monaghan, Smoothed particle hydrodynamics, Rep. Prog. Phys. 68 (2005) 1703.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from sph_server.base.kernels import kernel_dw_over_r, kernel_w, support_radius2
+from sph_server.solid.closed_form_3x3 import invert
+
+#: ``[solver] solid_formulation``: the rate form of ``elastic_solid`` (default) / this module
+FORMULATIONS = ("updated", "total_lagrangian")
+
+
+@njit(cache=True)
+def tl_reference(solid, wall, x, m, rho, nbr_start, nbr_idx, h, w_norm, kernel, clamp,
+                 young, hourglass):
+    """Reference pairs of the solid rows from the current configuration (module docstring).
+
+    solid : (n,) int8 — solid rows;  wall : (n,) int8 — fixed rows (walls, kind 2);
+    x : (n, dim) float64 m — the reference positions X (the current ones);
+    m, rho : (n,) float64 kg, kg/m^3 — V0 = m / rho;
+    nbr_start (n+1,) int64, nbr_idx (nnz,) int32 — the neighbour list (radius 2h + skin);
+    h m;  w_norm;  kernel int;  clamp : bool — walls are reference neighbours (``"clamp"``)
+    rather than contacts;  young : Pa (E);  hourglass : gamma.
+
+    Returns ``(ref_start (n+1,) int64, ref_idx (k,) int32, ref_X (k, dim) m — X_ij,
+    g_own (k, dim) — g_ij, g_mir (k, dim) — g_ji (-g_ij for a wall: its mirror),
+    hg (k,) kg/(m^2 s^2) — gamma E V0_i V0_j W0_ij / R^4, wall_start (n+1,) int64,
+    wall_idx (kw,) int32 — the contact walls of each row, isolated (n,) int8 — solid rows
+    whose B is singular (too few neighbours): no pairs, F = I)``.  The pairs are
+    symmetric: j in i's rows iff i in j's (solid j), with the same values.
+    """
+    n, dim = x.shape
+    r2max = support_radius2(h)
+    Binv = np.zeros((n, dim, dim))
+    isolated = np.zeros(n, dtype=np.int8)
+    Bi = np.empty((dim, dim))
+    out = np.empty((dim, dim))
+    for i in range(n):
+        if not solid[i]:
+            continue
+        for a in range(dim):
+            for b in range(dim):
+                Bi[a, b] = 0.0
+        for kk in range(nbr_start[i], nbr_start[i + 1]):
+            j = nbr_idx[kk]
+            if j == i or not (solid[j] or (clamp and wall[j])):
+                continue
+            r2 = 0.0
+            for d in range(dim):
+                r2 += (x[i, d] - x[j, d]) ** 2
+            if r2 >= r2max:
+                continue
+            Fk = kernel_dw_over_r(math.sqrt(r2), h, w_norm, kernel)
+            Vj = m[j] / rho[j]
+            for a in range(dim):
+                for b in range(dim):
+                    Bi[a, b] -= Vj * Fk * (x[i, a] - x[j, a]) * (x[i, b] - x[j, b])
+        if invert(Bi, out):
+            for a in range(dim):
+                for b in range(dim):
+                    Binv[i, a, b] = out[a, b]
+        else:
+            isolated[i] = 1
+    # count
+    ref_start = np.zeros(n + 1, dtype=np.int64)
+    wall_start = np.zeros(n + 1, dtype=np.int64)
+    for i in range(n):
+        c = 0
+        cw = 0
+        if solid[i] and not isolated[i]:
+            for kk in range(nbr_start[i], nbr_start[i + 1]):
+                j = nbr_idx[kk]
+                if j == i:
+                    continue
+                if wall[j] and not clamp:
+                    cw += 1
+                    continue
+                if not ((solid[j] and not isolated[j]) or (clamp and wall[j])):
+                    continue
+                r2 = 0.0
+                for d in range(dim):
+                    r2 += (x[i, d] - x[j, d]) ** 2
+                if r2 < r2max:
+                    c += 1
+        ref_start[i + 1] = ref_start[i] + c
+        wall_start[i + 1] = wall_start[i] + cw
+    k = ref_start[n]
+    ref_idx = np.empty(k, dtype=np.int32)
+    ref_X = np.empty((k, dim))
+    g_own = np.empty((k, dim))
+    g_mir = np.empty((k, dim))
+    hg = np.empty(k)
+    wall_idx = np.empty(wall_start[n], dtype=np.int32)
+    Xv = np.empty(dim)
+    Xn = np.empty(dim)
+    for i in range(n):
+        if not solid[i] or isolated[i]:
+            continue
+        c = ref_start[i]
+        cw = wall_start[i]
+        Vi = m[i] / rho[i]
+        for kk in range(nbr_start[i], nbr_start[i + 1]):
+            j = nbr_idx[kk]
+            if j == i:
+                continue
+            if wall[j] and not clamp:
+                wall_idx[cw] = j
+                cw += 1
+                continue
+            if not ((solid[j] and not isolated[j]) or (clamp and wall[j])):
+                continue
+            r2 = 0.0
+            for d in range(dim):
+                Xv[d] = x[i, d] - x[j, d]
+                Xn[d] = x[j, d] - x[i, d]
+                r2 += Xv[d] * Xv[d]
+            if r2 >= r2max:
+                continue
+            R = math.sqrt(r2)
+            Fk = kernel_dw_over_r(R, h, w_norm, kernel)
+            Vj = m[j] / rho[j]
+            ref_idx[c] = j
+            for d in range(dim):
+                ref_X[c, d] = Xv[d]
+            _corrected_gradient(Binv, i, Fk, Xv, Vj, g_own, c)
+            if solid[j]:
+                _corrected_gradient(Binv, j, Fk, Xn, Vi, g_mir, c)
+            else:
+                for d in range(dim):  # the wall's mirror of i
+                    g_mir[c, d] = -g_own[c, d]
+            hg[c] = hourglass * young * kernel_w(R, h, w_norm, kernel) * (Vi * Vj) / (r2 * r2)
+            c += 1
+    return ref_start, ref_idx, ref_X, g_own, g_mir, hg, wall_start, wall_idx, isolated
+
+
+@njit(cache=True)
+def _corrected_gradient(Binv, i, Fk, Xv, V, out, c):
+    """``out[c] = V B_i^-1 (Fk Xv)``: the corrected gradient of row i toward a neighbour at
+    reference separation ``Xv = X_i - X_j`` (one expression for g_ij and, from j's side,
+    g_ji, so that the two rows of a pair hold the same numbers)."""
+    dim = Xv.shape[0]
+    for b in range(dim):
+        s = 0.0
+        for a in range(dim):
+            s += Binv[i, b, a] * (Fk * Xv[a])
+        out[c, b] = V * s
+
+
+@njit(cache=True, parallel=True)
+def tl_stress(solid, isolated, x, v, T, m, rho_free, T_free, F_prev, ref_start, ref_idx, g_own,
+              bulk, shear_mod, alpha_lin, nu_visc, out_F, out_Q, out_p, out_S, out_rho):
+    """Deformation gradient, stresses and density of every solid row (module docstring).
+
+    solid, isolated : (n,) int8;  x, v : (n, dim) float64 m, m/s;  T : (n,) K;  m : (n,) kg;
+    rho_free : (n,) kg/m^3, T_free : (n,) K — the stress-free state (``update_solid_state``);
+    F_prev : (n, dim, dim) — F at the reference;  ref_start, ref_idx, g_own: :func:`tl_reference`;
+    bulk, shear_mod : Pa (K, mu);  alpha_lin : 1/K;  nu_visc : m^2/s — the Kelvin-Voigt
+    viscosity over the density, ``eta / rho = alpha c h / (2 (dim + 2))`` (0: none).
+    Writes on solid rows: out_F (n, dim, dim) — F;  out_Q (n, dim, dim) N m — V0 P F_prev^T / J_prev;
+    out_p (n,) Pa, out_S (n, dim, dim) Pa — pressure and deviator of F S F^T / J;
+    out_rho (n,) kg/m^3 — rho_free / J.
+    """
+    n, dim = x.shape
+    for i in prange(n):
+        if not solid[i]:
+            continue
+        Fr = np.zeros((dim, dim))
+        Fd = np.zeros((dim, dim))
+        if not isolated[i]:
+            for kk in range(ref_start[i], ref_start[i + 1]):
+                j = ref_idx[kk]
+                for a in range(dim):
+                    xa = x[j, a] - x[i, a]
+                    va = v[j, a] - v[i, a]
+                    for b in range(dim):
+                        Fr[a, b] += xa * g_own[kk, b]
+                        Fd[a, b] += va * g_own[kk, b]
+        else:
+            for a in range(dim):
+                Fr[a, a] = 1.0
+        F = np.zeros((dim, dim))
+        Fdot = np.zeros((dim, dim))
+        for a in range(dim):
+            for b in range(dim):
+                s = 0.0
+                sd = 0.0
+                for c in range(dim):
+                    s += Fr[a, c] * F_prev[i, c, b]
+                    sd += Fd[a, c] * F_prev[i, c, b]
+                F[a, b] = s
+                Fdot[a, b] = sd
+                out_F[i, a, b] = s
+        # Green strain and St Venant-Kirchhoff with the thermal strain
+        E = np.empty((dim, dim))
+        trE = 0.0
+        for a in range(dim):
+            for b in range(dim):
+                s = 0.0
+                for c in range(dim):
+                    s += F[c, a] * F[c, b]
+                E[a, b] = 0.5 * s
+            E[a, a] -= 0.5
+            trE += E[a, a]
+        beta = 1.0 + alpha_lin * (T[i] - T_free[i])
+        e_th = 0.5 * (beta * beta - 1.0)
+        S2 = np.empty((dim, dim))
+        for a in range(dim):
+            for b in range(dim):
+                S2[a, b] = 2.0 * shear_mod * E[a, b]
+            S2[a, a] += bulk * (trE - dim * e_th) - 2.0 * shear_mod * trE / dim
+        Finv = np.empty((dim, dim))
+        ok = invert(F, Finv)
+        if dim == 2:
+            J = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
+        else:
+            J = (F[0, 0] * (F[1, 1] * F[2, 2] - F[1, 2] * F[2, 1])
+                 - F[0, 1] * (F[1, 0] * F[2, 2] - F[1, 2] * F[2, 0])
+                 + F[0, 2] * (F[1, 0] * F[2, 1] - F[1, 1] * F[2, 0]))
+        rho_i = rho_free[i] / J
+        out_rho[i] = rho_i
+        P = np.empty((dim, dim))
+        for a in range(dim):
+            for b in range(dim):
+                s = 0.0
+                for c in range(dim):
+                    s += F[a, c] * S2[c, b]
+                P[a, b] = s
+        # Cauchy stress of the elastic part: pressure and deviator
+        sig = np.empty((dim, dim))
+        tr = 0.0
+        for a in range(dim):
+            for b in range(dim):
+                s = 0.0
+                for c in range(dim):
+                    s += P[a, c] * F[b, c]
+                sig[a, b] = s / J
+            tr += sig[a, a]
+        p = -tr / dim
+        out_p[i] = p
+        for a in range(dim):
+            for b in range(dim):
+                out_S[i, a, b] = sig[a, b] + (p if a == b else 0.0)
+        if nu_visc > 0.0 and ok:
+            # Kelvin-Voigt: P += J (2 eta rho sym(L)) F^-T, L = dF/dt F^-1
+            L = np.empty((dim, dim))
+            for a in range(dim):
+                for b in range(dim):
+                    s = 0.0
+                    for c in range(dim):
+                        s += Fdot[a, c] * Finv[c, b]
+                    L[a, b] = s
+            coef = J * nu_visc * rho_i
+            for a in range(dim):
+                for b in range(dim):
+                    s = 0.0
+                    for c in range(dim):
+                        s += (L[a, c] + L[c, a]) * Finv[b, c]
+                    P[a, b] += coef * s
+        V0 = m[i] / rho_free[i]  # = (m / rho at the reference) / J_prev
+        for a in range(dim):
+            for b in range(dim):
+                s = 0.0
+                for c in range(dim):
+                    s += P[a, c] * F_prev[i, b, c]
+                out_Q[i, a, b] = V0 * s
+
+
+@njit(cache=True, parallel=True)
+def tl_momentum(solid, isolated, x, m, F, Q, ref_start, ref_idx, ref_X, g_own, g_mir, hg,
+                wall_start, wall_idx, h, w_norm, kernel, w_dp, c2_contact, rho, inv_inertia,
+                out_a):
+    """Acceleration of every solid row from :func:`tl_stress`'s F and Q (module docstring):
+    ``m_i a_i = sum_j (Q_i g_ij - Q_j g_ji) + hourglass + contact``, times inv_inertia.
+
+    solid, isolated : (n,) int8;  x : (n, dim) m;  m : (n,) kg;  F, Q : (n, dim, dim);
+    the reference arrays of :func:`tl_reference`;  h m;  w_norm;  kernel int;  w_dp : W(dx);
+    c2_contact : m^2/s^2 (K/rho_s);  rho : (n,) kg/m^3 (the contact's rho_i);
+    inv_inertia : 1/s of the mass scaling;  out_a : (n, dim) m/s^2, solid rows written.
+    """
+    n, dim = x.shape
+    r2max = support_radius2(h)
+    for i in prange(n):
+        if not solid[i]:
+            continue
+        acc = np.zeros(dim)
+        xij = np.empty(dim)
+        for kk in range(ref_start[i], ref_start[i + 1]):
+            j = np.int64(ref_idx[kk])
+            jj = j if solid[j] else np.int64(i)  # a clamp wall: the mirror of i
+            for a in range(dim):
+                t = 0.0
+                for b in range(dim):
+                    t += Q[i, a, b] * g_own[kk, b]
+                s = 0.0
+                for b in range(dim):
+                    s += Q[jj, a, b] * g_mir[kk, b]
+                acc[a] += t - s
+            # hourglass: ((F_i + F_j)/2 X_ij - x_ij) . x_ij
+            dot = 0.0
+            for a in range(dim):
+                xij[a] = x[i, a] - x[j, a]
+            for a in range(dim):
+                e = 0.0
+                for b in range(dim):
+                    e += (F[i, a, b] + F[jj, a, b]) * ref_X[kk, b]
+                dot += (0.5 * e - xij[a]) * xij[a]
+            c = hg[kk] * dot
+            for a in range(dim):
+                acc[a] += c * xij[a]
+        if wall_start[i + 1] > wall_start[i]:
+            contact_density = 0.0
+            cg = np.zeros(dim)
+            for kk in range(wall_start[i], wall_start[i + 1]):
+                j = wall_idx[kk]
+                r2 = 0.0
+                for a in range(dim):
+                    xij[a] = x[i, a] - x[j, a]
+                    r2 += xij[a] * xij[a]
+                if r2 >= r2max:
+                    continue
+                r = math.sqrt(r2)
+                w_over = kernel_w(r, h, w_norm, kernel) - w_dp
+                if w_over > 0.0:
+                    contact_density += m[j] * w_over
+                Fk = kernel_dw_over_r(r, h, w_norm, kernel)
+                for a in range(dim):
+                    cg[a] += Fk * xij[a] * (m[j] / rho[j])
+            if contact_density > 0.0:
+                coef = -2.0 * contact_density * c2_contact / rho[i]
+                for a in range(dim):
+                    acc[a] += coef * cg[a] * m[i]
+        inv_m = inv_inertia / m[i]
+        for a in range(dim):
+            out_a[i, a] = acc[a] * inv_m
+
+
+@njit(cache=True, parallel=True)
+def tl_substep_predict(x, v, a, a_slow, solid, dt, v_start, x_ref, out_disp2):
+    """Predict of one TL substep: ``v_start = v``, with ``A = a + a_slow``
+    ``x += dt v + dt^2/2 A``, ``v += dt A``, ``out_disp2 = |x - x_ref|^2`` on solid rows
+    (``elastic_solid.solid_substep_predict`` without rho and S, which the TL stress gives)."""
+    n, dim = x.shape
+    half = 0.5 * dt * dt
+    for i in prange(n):
+        if not solid[i]:
+            continue
+        d2 = 0.0
+        for d in range(dim):
+            v_start[i, d] = v[i, d]
+            acc = a[i, d] + a_slow[i, d]
+            x[i, d] += dt * v[i, d] + half * acc
+            v[i, d] += dt * acc
+            dd = x[i, d] - x_ref[i, d]
+            d2 += dd * dd
+        out_disp2[i] = d2
+
+
+@njit(cache=True, parallel=True)
+def tl_substep_correct(v, v_start, a0, a1, a_slow, solid, dt):
+    """Correct of one TL substep: ``v = v_start + dt/2 (a0 + a1) + dt a_slow`` on solid rows."""
+    n, dim = v.shape
+    hdt = 0.5 * dt
+    for i in prange(n):
+        if not solid[i]:
+            continue
+        for d in range(dim):
+            v[i, d] = v_start[i, d] + hdt * (a0[i, d] + a1[i, d]) + dt * a_slow[i, d]
+
+
+@njit(cache=True)
+def carry_deformation(in_ref, solid, F, F_prev):
+    """At a reference update: ``F_prev = F`` on rows that were in the old reference and are
+    solid now (the deformation so far), ``F_prev = I`` on rows that have just become solid
+    (stress free where they froze); returns the count of the latter.
+
+    in_ref, solid : (n,) int8;  F, F_prev : (n, dim, dim)."""
+    n = solid.shape[0]
+    dim = F.shape[1]
+    fresh = 0
+    for i in range(n):
+        if not solid[i]:
+            continue
+        if in_ref[i]:
+            for a in range(dim):
+                for b in range(dim):
+                    F_prev[i, a, b] = F[i, a, b]
+        else:
+            fresh += 1
+            for a in range(dim):
+                for b in range(dim):
+                    F_prev[i, a, b] = 1.0 if a == b else 0.0
+    return fresh
