@@ -32,7 +32,8 @@ computed once per reference (:func:`tl_reference`):
   round-off;
 * hourglass control [Ganzenmueller15, eq. (20)] (its zero-energy modes: particle motions
   that leave every F unchanged):
-  ``f_i += gamma E V0_i V0_j W0_ij / R^4 [((F_i + F_j)/2 X_ij - x_ij) . x_ij] x_ij``
+  ``f_i += gamma E V0_i V0_j W0_ij / R^4 [((Fr_i + Fr_j)/2 X_ij - x_ij) . x_ij] x_ij``
+  (``Fr = F F_prev^-1`` the deformation since the reference, whose X_ij it compares with)
   — Ganzenmueller's ``1/2 gamma E V0_i V0_j W0 / R^2 (delta^i + delta^j) x_ij / r`` with
   ``delta^i = (F_i X_ij - x_ij) . x_ij / r`` and the current distance r replaced by R
   (small strain: no square root or division per pair); gamma = ``[solver] solid_hourglass``
@@ -219,7 +220,7 @@ def _corrected_gradient(Binv, i, Fk, Xv, V, out, c):
 
 @njit(cache=True, parallel=True)
 def tl_stress(solid, isolated, x, v, T, m, rho_free, T_free, F_prev, ref_start, ref_idx, g_own,
-              bulk, shear_mod, alpha_lin, nu_visc, out_F, out_Q, out_p, out_S, out_rho):
+              bulk, shear_mod, alpha_lin, nu_visc, out_F, out_Fr, out_Q, out_p, out_S, out_rho):
     """Deformation gradient, stresses and density of every solid row (module docstring).
 
     solid, isolated : (n,) int8;  x, v : (n, dim) float64 m, m/s;  T : (n,) K;  m : (n,) kg;
@@ -227,7 +228,8 @@ def tl_stress(solid, isolated, x, v, T, m, rho_free, T_free, F_prev, ref_start, 
     F_prev : (n, dim, dim) — F at the reference;  ref_start, ref_idx, g_own: :func:`tl_reference`;
     bulk, shear_mod : Pa (K, mu);  alpha_lin : 1/K;  nu_visc : m^2/s — the Kelvin-Voigt
     viscosity over the density, ``eta / rho = alpha c h / (2 (dim + 2))`` (0: none).
-    Writes on solid rows: out_F (n, dim, dim) — F;  out_Q (n, dim, dim) N m — V0 P F_prev^T / J_prev;
+    Writes on solid rows: out_F (n, dim, dim) — F;  out_Fr (n, dim, dim) — F_rel = F F_prev^-1,
+    the deformation since the reference (the hourglass term's);  out_Q (n, dim, dim) N m — V0 P F_prev^T / J_prev;
     out_p (n,) Pa, out_S (n, dim, dim) Pa — pressure and deviator of F S F^T / J;
     out_rho (n,) kg/m^3 — rho_free / J.
     """
@@ -253,6 +255,7 @@ def tl_stress(solid, isolated, x, v, T, m, rho_free, T_free, F_prev, ref_start, 
         Fdot = np.zeros((dim, dim))
         for a in range(dim):
             for b in range(dim):
+                out_Fr[i, a, b] = Fr[a, b]
                 s = 0.0
                 sd = 0.0
                 for c in range(dim):
@@ -337,13 +340,15 @@ def tl_stress(solid, isolated, x, v, T, m, rho_free, T_free, F_prev, ref_start, 
 
 
 @njit(cache=True, parallel=True)
-def tl_momentum(solid, isolated, x, m, F, Q, ref_start, ref_idx, ref_X, g_own, g_mir, hg,
+def tl_momentum(solid, isolated, x, m, Fr, Q, ref_start, ref_idx, ref_X, g_own, g_mir, hg,
                 wall_start, wall_idx, h, w_norm, kernel, w_dp, c2_contact, rho, inv_inertia,
                 out_a):
     """Acceleration of every solid row from :func:`tl_stress`'s F and Q (module docstring):
     ``m_i a_i = sum_j (Q_i g_ij - Q_j g_ji) + hourglass + contact``, times inv_inertia.
 
-    solid, isolated : (n,) int8;  x : (n, dim) m;  m : (n,) kg;  F, Q : (n, dim, dim);
+    solid, isolated : (n,) int8;  x : (n, dim) m;  m : (n,) kg;  Fr, Q : (n, dim, dim) —
+    F_rel (the deformation since the reference, whose X_ij the hourglass term compares
+    with) and Q of :func:`tl_stress`;
     the reference arrays of :func:`tl_reference`;  h m;  w_norm;  kernel int;  w_dp : W(dx);
     c2_contact : m^2/s^2 (K/rho_s);  rho : (n,) kg/m^3 (the contact's rho_i);
     inv_inertia : 1/s of the mass scaling;  out_a : (n, dim) m/s^2, solid rows written.
@@ -366,14 +371,14 @@ def tl_momentum(solid, isolated, x, m, F, Q, ref_start, ref_idx, ref_X, g_own, g
                 for b in range(dim):
                     s += Q[jj, a, b] * g_mir[kk, b]
                 acc[a] += t - s
-            # hourglass: ((F_i + F_j)/2 X_ij - x_ij) . x_ij
+            # hourglass: ((F_i + F_j)/2 X_ij - x_ij) . x_ij with F relative to the reference
             dot = 0.0
             for a in range(dim):
                 xij[a] = x[i, a] - x[j, a]
             for a in range(dim):
                 e = 0.0
                 for b in range(dim):
-                    e += (F[i, a, b] + F[jj, a, b]) * ref_X[kk, b]
+                    e += (Fr[i, a, b] + Fr[jj, a, b]) * ref_X[kk, b]
                 dot += (0.5 * e - xij[a]) * xij[a]
             c = hg[kk] * dot
             for a in range(dim):

@@ -110,6 +110,7 @@ class ArraysMixin:
                     grow(name, (n, dim, dim))
                 grow("tl_in_ref", (n,), np.int8)
                 self.tl_Q = np.zeros((n, dim, dim))
+                self.tl_Fr = np.zeros((n, dim, dim))
                 self.tl_ref = None  # row count or order changed: rebuilt at the masks
             if self.multirate:
                 grow("a_fast", (n, dim))

@@ -510,27 +510,40 @@ class Simulation(ArraysMixin, StepMixin):
     def _tl_stress(self, T):
         """TL deformation gradient and stresses of the solid rows at temperature T (n,) K."""
         p = self.particles
+        if self.tl_ref is None:  # rows reordered or added since (no mask update yet)
+            self._tl_update_reference()
         ref = self.tl_ref
         tl_stress(self.solid, ref["isolated"], p.x, p.v, T, p.m, self.rho_free, self.T_free,
                   self.F_prev, ref["start"], ref["idx"], ref["g_own"], self.K, self.mu,
-                  self.alpha_lin, self.nu_solid, self.F_cur, self.tl_Q, p.p, self.S, p.rho)
+                  self.alpha_lin, self.nu_solid, self.F_cur, self.tl_Fr, self.tl_Q, p.p, self.S,
+                  p.rho)
 
-    def _tl_update_reference(self):
+    def _tl_update_reference(self, restored=None):
         """A new TL reference at the current configuration (``sph_server.solid.total_lagrangian``):
-        ``F_prev = F_cur`` on rows of the old reference that stay solid, I on new solid rows."""
+        ``F_prev = F_cur`` on rows of the old reference that stay solid, I on new solid rows.
+        ``restored``: ``(x, rho, F_prev, F_cur)`` of a checkpoint's reference instead (the
+        resume then continues bit for bit)."""
         p = self.particles
-        carry_deformation(self.tl_in_ref, self.solid, self.F_cur, self.F_prev)
+        if restored is None:
+            carry_deformation(self.tl_in_ref, self.solid, self.F_cur, self.F_prev)
+            x_ref, rho_ref = p.x.copy(), p.rho.copy()
+        else:
+            x_ref, rho_ref = (np.array(a, dtype=np.float64) for a in restored[:2])
+            self.F_prev[:] = restored[2]
         (start, idx, X, g_own, g_mir, hg, wall_start, wall_idx,
-         isolated) = tl_reference(self.solid, self.fixed.view(np.int8), p.x, p.m, p.rho,
+         isolated) = tl_reference(self.solid, self.fixed.view(np.int8), x_ref, p.m, rho_ref,
                                   self.nbr_start, self.nbr_idx, self.h, self.w_norm,
                                   self.kernel, self.solid_support == SUPPORT_CODES["clamp"],
                                   self.E_solid, self.hourglass)
         self.tl_ref = {"start": start, "idx": idx, "X": X, "g_own": g_own, "g_mir": g_mir,
                        "hg": hg, "wall_start": wall_start, "wall_idx": wall_idx,
-                       "isolated": isolated}
+                       "isolated": isolated, "x": x_ref, "rho": rho_ref}
         np.copyto(self.tl_in_ref, self.solid)
         sel = self.solid.view(bool)
-        self.F_cur[sel] = self.F_prev[sel]  # F at the reference itself
+        if restored is None:
+            self.F_cur[sel] = self.F_prev[sel]  # F at the reference itself
+        else:
+            self.F_cur[:] = restored[3]
         self._tl_builds = self.stats.neighbour_builds
         self.stats.tl_references = getattr(self.stats, "tl_references", 0) + 1
 
@@ -546,7 +559,7 @@ class Simulation(ArraysMixin, StepMixin):
             if self.tl:
                 self._tl_stress(T)
                 ref = self.tl_ref
-                tl_momentum(self.solid, ref["isolated"], p.x, p.m, self.F_cur, self.tl_Q,
+                tl_momentum(self.solid, ref["isolated"], p.x, p.m, self.tl_Fr, self.tl_Q,
                             ref["start"], ref["idx"], ref["X"], ref["g_own"], ref["g_mir"],
                             ref["hg"], ref["wall_start"], ref["wall_idx"], self.h, self.w_norm,
                             self.kernel, self.w_dp, self.c2_solid, p.rho,

@@ -40,6 +40,10 @@ def simulation_state(sim) -> dict:
             # only once a particle froze closer than dx (activate_reference_spacing): a
             # checkpoint without it has every row at W(dx), and keeps its earlier format
             st["solid_w_ref"] = sim.w_ref.copy()
+    if sim.tl and sim.tl_ref is not None:
+        # the total-Lagrangian reference: its positions and densities, F there and now
+        st.update({"tl_x": sim.tl_ref["x"].copy(), "tl_rho": sim.tl_ref["rho"].copy(),
+                   "tl_F_prev": sim.F_prev.copy(), "tl_F": sim.F_cur.copy()})
     if sim.multirate:
         st.update({"rate_a_solid": sim.a_fast.copy(),
                    "rate_drho_solid": sim.drho_fast.copy()})
@@ -112,5 +116,10 @@ def restore_simulation(cls, scene, state: dict, stats: dict | None = None):
         cond.rho_geo = np.array(state["conduction_rho_lagged"], dtype=np.float64)
     if stats is not None:
         sim.stats = SimulationStats.from_dict(stats)
+    if sim.tl and "tl_x" in state:
+        sim._tl_update_reference((state["tl_x"], state["tl_rho"], state["tl_F_prev"],
+                                  state["tl_F"]))
+    if sim.tl:
+        sim._tl_builds = sim.stats.neighbour_builds
     sim.particles = particles
     return sim
