@@ -78,11 +78,12 @@ SCENES = {
 
 def scene_text(name: str, end: float, elastic: bool, substeps: str, mass_scaling: float = 1.0,
                seed: int = 0, support: str = "clamp", tau: float = 0.0,
-               tau_rho: float | None = None) -> str:
+               tau_rho: float | None = None, formulation: str = "updated") -> str:
     """The TOML of scene ``name`` cut to ``end`` s, rigid or elastic (with ``solid_substeps``,
     ``solid_mass_scaling``, ``solid_conduction_tolerance = tau`` when not 0, with
     ``solid_conduction_density_tolerance = tau_rho`` when given, and ``[physics]
-    solid_support``), its ray tracer's ``[laser] seed`` set when not 0."""
+    solid_support``, ``[solver] solid_formulation`` when not "updated"), its ray tracer's
+    ``[laser] seed`` set when not 0."""
     path, edit = SCENES[name]
     text = (ROOT / path).read_text()
     if edit is not None:
@@ -95,6 +96,8 @@ def scene_text(name: str, end: float, elastic: bool, substeps: str, mass_scaling
     if elastic:
         sub = substeps if substeps == "auto" else int(substeps)
         solver = f"solid_substeps = {json.dumps(sub)}\nsolid_mass_scaling = {float(mass_scaling)!r}"
+        if formulation != "updated":
+            solver += f"\nsolid_formulation = {json.dumps(formulation)}"
         if tau:
             solver += f"\nsolid_conduction_tolerance = {float(tau)!r}"
             if tau_rho is not None:
@@ -247,6 +250,8 @@ def main(argv=None) -> int:
     ap.add_argument("--conduction-density-tolerance", type=float, default=None,
                     help="[solver] solid_conduction_density_tolerance of the runs with a "
                          "conduction tolerance (default: unset, the tolerance itself)")
+    ap.add_argument("--formulation", choices=["updated", "total_lagrangian"], default="updated",
+                    help="[solver] solid_formulation of the elastic runs (default updated)")
     ap.add_argument("--out", default=None, help="folder for the runs (default: a temporary one)")
     ap.add_argument("--json", default=None, help="write the results here")
     args = ap.parse_args(argv)
@@ -268,7 +273,7 @@ def main(argv=None) -> int:
                        for tau in taus])
         for variant, elastic, s, seed, tau in variants:
             text = scene_text(name, args.end, elastic, args.substeps, s, seed, args.support, tau,
-                              args.conduction_density_tolerance)
+                              args.conduction_density_tolerance, args.formulation)
             res[variant] = run_one(text, base / name / variant)
             r = res[variant]
             if "error" in r:
@@ -287,7 +292,8 @@ def main(argv=None) -> int:
         tables.append(convergence_table(name, res, scalings, taus))
         print(tables[-1], flush=True)
     record = {"end_time": args.end, "substeps": args.substeps, "mass_scaling": scalings,
-              "support": args.support, "conduction_tolerance": taus,
+              "support": args.support, "formulation": args.formulation,
+              "conduction_tolerance": taus,
               "conduction_density_tolerance": args.conduction_density_tolerance,
               "scenes": results, "tables": tables, "load_avg": os.getloadavg(),
               "cpus": os.cpu_count()}

@@ -466,3 +466,209 @@ def carry_deformation(in_ref, solid, F, F_prev):
                 for b in range(dim):
                     F_prev[i, a, b] = 1.0 if a == b else 0.0
     return fresh
+
+
+# ----------------------------------------------------------------------------- 3D, in scalars
+@njit(cache=True)
+def _mm(a, b):
+    """Product of two 3x3 matrices held as row-major 9-tuples."""
+    return (a[0] * b[0] + a[1] * b[3] + a[2] * b[6], a[0] * b[1] + a[1] * b[4] + a[2] * b[7],
+            a[0] * b[2] + a[1] * b[5] + a[2] * b[8],
+            a[3] * b[0] + a[4] * b[3] + a[5] * b[6], a[3] * b[1] + a[4] * b[4] + a[5] * b[7],
+            a[3] * b[2] + a[4] * b[5] + a[5] * b[8],
+            a[6] * b[0] + a[7] * b[3] + a[8] * b[6], a[6] * b[1] + a[7] * b[4] + a[8] * b[7],
+            a[6] * b[2] + a[7] * b[5] + a[8] * b[8])
+
+
+@njit(cache=True)
+def _tr(a):
+    """Transpose of a row-major 9-tuple."""
+    return (a[0], a[3], a[6], a[1], a[4], a[7], a[2], a[5], a[8])
+
+
+@njit(cache=True)
+def _row9(A, i):
+    """Row i of an (n, 3, 3) array as a row-major 9-tuple."""
+    return (A[i, 0, 0], A[i, 0, 1], A[i, 0, 2], A[i, 1, 0], A[i, 1, 1], A[i, 1, 2],
+            A[i, 2, 0], A[i, 2, 1], A[i, 2, 2])
+
+
+@njit(cache=True)
+def _store9(A, i, a):
+    A[i, 0, 0], A[i, 0, 1], A[i, 0, 2] = a[0], a[1], a[2]
+    A[i, 1, 0], A[i, 1, 1], A[i, 1, 2] = a[3], a[4], a[5]
+    A[i, 2, 0], A[i, 2, 1], A[i, 2, 2] = a[6], a[7], a[8]
+
+
+@njit(cache=True, parallel=True)
+def tl_stress_3d(solid, isolated, x, v, T, m, rho_free, T_free, F_prev, ref_start, ref_idx,
+                 g_own, bulk, shear_mod, alpha_lin, nu_visc, out_F, out_Fr, out_Q, out_p,
+                 out_S, out_rho):
+    """:func:`tl_stress` in 3D with the sums and the per-particle algebra in scalars (no heap
+    arrays per particle); the same formulas, equal to round-off
+    (``tests/physics/test_elastic_total_lagrangian.py``).  Arguments as :func:`tl_stress`."""
+    n = x.shape[0]
+    for i in prange(n):
+        if not solid[i]:
+            continue
+        f0 = f1 = f2 = f3 = f4 = f5 = f6 = f7 = f8 = 0.0
+        d0 = d1 = d2 = d3 = d4 = d5 = d6 = d7 = d8 = 0.0
+        if isolated[i]:
+            f0 = f4 = f8 = 1.0
+        else:
+            xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+            vi0, vi1, vi2 = v[i, 0], v[i, 1], v[i, 2]
+            for kk in range(ref_start[i], ref_start[i + 1]):
+                j = ref_idx[kk]
+                g0, g1, g2 = g_own[kk, 0], g_own[kk, 1], g_own[kk, 2]
+                a0 = x[j, 0] - xi0
+                a1 = x[j, 1] - xi1
+                a2 = x[j, 2] - xi2
+                f0 += a0 * g0
+                f1 += a0 * g1
+                f2 += a0 * g2
+                f3 += a1 * g0
+                f4 += a1 * g1
+                f5 += a1 * g2
+                f6 += a2 * g0
+                f7 += a2 * g1
+                f8 += a2 * g2
+                b0 = v[j, 0] - vi0
+                b1 = v[j, 1] - vi1
+                b2 = v[j, 2] - vi2
+                d0 += b0 * g0
+                d1 += b0 * g1
+                d2 += b0 * g2
+                d3 += b1 * g0
+                d4 += b1 * g1
+                d5 += b1 * g2
+                d6 += b2 * g0
+                d7 += b2 * g1
+                d8 += b2 * g2
+        Fr = (f0, f1, f2, f3, f4, f5, f6, f7, f8)
+        Fp = _row9(F_prev, i)
+        F = _mm(Fr, Fp)
+        _store9(out_Fr, i, Fr)
+        _store9(out_F, i, F)
+        C = _mm(_tr(F), F)
+        e0, e4, e8 = 0.5 * (C[0] - 1.0), 0.5 * (C[4] - 1.0), 0.5 * (C[8] - 1.0)
+        trE = e0 + e4 + e8
+        beta = 1.0 + alpha_lin * (T[i] - T_free[i])
+        e_th = 0.5 * (beta * beta - 1.0)
+        mu2 = 2.0 * shear_mod
+        iso = bulk * (trE - 3.0 * e_th) - mu2 * trE / 3.0
+        S2 = (mu2 * e0 + iso, mu2 * 0.5 * C[1], mu2 * 0.5 * C[2],
+              mu2 * 0.5 * C[3], mu2 * e4 + iso, mu2 * 0.5 * C[5],
+              mu2 * 0.5 * C[6], mu2 * 0.5 * C[7], mu2 * e8 + iso)
+        c00 = F[4] * F[8] - F[5] * F[7]
+        c01 = F[5] * F[6] - F[3] * F[8]
+        c02 = F[3] * F[7] - F[4] * F[6]
+        J = F[0] * c00 + F[1] * c01 + F[2] * c02
+        rho_i = rho_free[i] / J
+        out_rho[i] = rho_i
+        P = _mm(F, S2)
+        sig = _mm(P, _tr(F))
+        inv_J = 1.0 / J
+        p = -(sig[0] + sig[4] + sig[8]) * inv_J / 3.0
+        out_p[i] = p
+        out_S[i, 0, 0] = sig[0] * inv_J + p
+        out_S[i, 0, 1] = sig[1] * inv_J
+        out_S[i, 0, 2] = sig[2] * inv_J
+        out_S[i, 1, 0] = sig[3] * inv_J
+        out_S[i, 1, 1] = sig[4] * inv_J + p
+        out_S[i, 1, 2] = sig[5] * inv_J
+        out_S[i, 2, 0] = sig[6] * inv_J
+        out_S[i, 2, 1] = sig[7] * inv_J
+        out_S[i, 2, 2] = sig[8] * inv_J + p
+        if nu_visc > 0.0 and J > 0.0:
+            Finv = (c00 * inv_J, (F[2] * F[7] - F[1] * F[8]) * inv_J,
+                    (F[1] * F[5] - F[2] * F[4]) * inv_J,
+                    c01 * inv_J, (F[0] * F[8] - F[2] * F[6]) * inv_J,
+                    (F[2] * F[3] - F[0] * F[5]) * inv_J,
+                    c02 * inv_J, (F[1] * F[6] - F[0] * F[7]) * inv_J,
+                    (F[0] * F[4] - F[1] * F[3]) * inv_J)
+            L = _mm((d0, d1, d2, d3, d4, d5, d6, d7, d8), _mm(Fp, Finv))
+            Lt = _tr(L)
+            Ls = (L[0] + Lt[0], L[1] + Lt[1], L[2] + Lt[2], L[3] + Lt[3], L[4] + Lt[4],
+                  L[5] + Lt[5], L[6] + Lt[6], L[7] + Lt[7], L[8] + Lt[8])
+            Pv = _mm(Ls, _tr(Finv))
+            coef = J * nu_visc * rho_i
+            P = (P[0] + coef * Pv[0], P[1] + coef * Pv[1], P[2] + coef * Pv[2],
+                 P[3] + coef * Pv[3], P[4] + coef * Pv[4], P[5] + coef * Pv[5],
+                 P[6] + coef * Pv[6], P[7] + coef * Pv[7], P[8] + coef * Pv[8])
+        V0 = m[i] / rho_free[i]
+        Q = _mm(P, _tr(Fp))
+        _store9(out_Q, i, (V0 * Q[0], V0 * Q[1], V0 * Q[2], V0 * Q[3], V0 * Q[4], V0 * Q[5],
+                           V0 * Q[6], V0 * Q[7], V0 * Q[8]))
+
+
+@njit(cache=True, parallel=True)
+def tl_momentum_3d(solid, isolated, x, m, Fr, Q, ref_start, ref_idx, ref_X, g_own, g_mir, hg,
+                   wall_start, wall_idx, h, w_norm, kernel, w_dp, c2_contact, rho, inv_inertia,
+                   out_a):
+    """:func:`tl_momentum` in 3D with the pair sums in scalars; the same operations in the same
+    order per pair, so the pair terms stay antisymmetric bit for bit.  Arguments as
+    :func:`tl_momentum`."""
+    n = x.shape[0]
+    r2max = support_radius2(h)
+    for i in prange(n):
+        if not solid[i]:
+            continue
+        ac0 = ac1 = ac2 = 0.0
+        q0, q1, q2, q3, q4, q5, q6, q7, q8 = _row9(Q, i)
+        r0, r1, r2_, r3, r4, r5, r6, r7, r8 = _row9(Fr, i)
+        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+        for kk in range(ref_start[i], ref_start[i + 1]):
+            j = np.int64(ref_idx[kk])
+            jj = j if solid[j] else np.int64(i)
+            go0, go1, go2 = g_own[kk, 0], g_own[kk, 1], g_own[kk, 2]
+            gm0, gm1, gm2 = g_mir[kk, 0], g_mir[kk, 1], g_mir[kk, 2]
+            t0 = q0 * go0 + q1 * go1 + q2 * go2
+            t1 = q3 * go0 + q4 * go1 + q5 * go2
+            t2 = q6 * go0 + q7 * go1 + q8 * go2
+            s0 = Q[jj, 0, 0] * gm0 + Q[jj, 0, 1] * gm1 + Q[jj, 0, 2] * gm2
+            s1 = Q[jj, 1, 0] * gm0 + Q[jj, 1, 1] * gm1 + Q[jj, 1, 2] * gm2
+            s2 = Q[jj, 2, 0] * gm0 + Q[jj, 2, 1] * gm1 + Q[jj, 2, 2] * gm2
+            ac0 += t0 - s0
+            ac1 += t1 - s1
+            ac2 += t2 - s2
+            X0, X1, X2 = ref_X[kk, 0], ref_X[kk, 1], ref_X[kk, 2]
+            x0 = xi0 - x[j, 0]
+            x1 = xi1 - x[j, 1]
+            x2 = xi2 - x[j, 2]
+            e0 = (r0 + Fr[jj, 0, 0]) * X0 + (r1 + Fr[jj, 0, 1]) * X1 + (r2_ + Fr[jj, 0, 2]) * X2
+            e1 = (r3 + Fr[jj, 1, 0]) * X0 + (r4 + Fr[jj, 1, 1]) * X1 + (r5 + Fr[jj, 1, 2]) * X2
+            e2 = (r6 + Fr[jj, 2, 0]) * X0 + (r7 + Fr[jj, 2, 1]) * X1 + (r8 + Fr[jj, 2, 2]) * X2
+            dot = (0.5 * e0 - x0) * x0 + (0.5 * e1 - x1) * x1 + (0.5 * e2 - x2) * x2
+            c = hg[kk] * dot
+            ac0 += c * x0
+            ac1 += c * x1
+            ac2 += c * x2
+        if wall_start[i + 1] > wall_start[i]:
+            contact_density = 0.0
+            cg0 = cg1 = cg2 = 0.0
+            for kk in range(wall_start[i], wall_start[i + 1]):
+                j = wall_idx[kk]
+                x0 = xi0 - x[j, 0]
+                x1 = xi1 - x[j, 1]
+                x2 = xi2 - x[j, 2]
+                rr = x0 * x0 + x1 * x1 + x2 * x2
+                if rr >= r2max:
+                    continue
+                r = math.sqrt(rr)
+                w_over = kernel_w(r, h, w_norm, kernel) - w_dp
+                if w_over > 0.0:
+                    contact_density += m[j] * w_over
+                g = kernel_dw_over_r(r, h, w_norm, kernel) * (m[j] / rho[j])
+                cg0 += g * x0
+                cg1 += g * x1
+                cg2 += g * x2
+            if contact_density > 0.0:
+                coef = -2.0 * contact_density * c2_contact / rho[i] * m[i]
+                ac0 += coef * cg0
+                ac1 += coef * cg1
+                ac2 += coef * cg2
+        inv_m = inv_inertia / m[i]
+        out_a[i, 0] = ac0 * inv_m
+        out_a[i, 1] = ac1 * inv_m
+        out_a[i, 2] = ac2 * inv_m

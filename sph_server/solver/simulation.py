@@ -62,7 +62,8 @@ import numpy as np
 
 from sph_server.solid.elastic_solid import (PAIRS_INTERNAL, SUPPORT_CODES, elastic_moduli, elastic_stress,
                                          solid_internal_rates_3d, solid_rates)
-from sph_server.solid.total_lagrangian import carry_deformation, tl_momentum, tl_reference, tl_stress
+from sph_server.solid.total_lagrangian import (carry_deformation, tl_momentum, tl_momentum_3d, tl_reference,
+                                              tl_stress, tl_stress_3d)
 from sph_server.solver.arrays import _EMPTY1, _EMPTY2, _EMPTY3, ArraysMixin, _with_ghost_rows
 from sph_server.solver.integrator import SERIAL_BELOW_ROWS, SolverError, serial_below
 from sph_server.solver.step import StepMixin
@@ -513,10 +514,11 @@ class Simulation(ArraysMixin, StepMixin):
         if self.tl_ref is None:  # rows reordered or added since (no mask update yet)
             self._tl_update_reference()
         ref = self.tl_ref
-        tl_stress(self.solid, ref["isolated"], p.x, p.v, T, p.m, self.rho_free, self.T_free,
-                  self.F_prev, ref["start"], ref["idx"], ref["g_own"], self.K, self.mu,
-                  self.alpha_lin, self.nu_solid, self.F_cur, self.tl_Fr, self.tl_Q, p.p, self.S,
-                  p.rho)
+        stress = tl_stress_3d if self.dim == 3 else tl_stress  # 3D: the same in scalars
+        stress(self.solid, ref["isolated"], p.x, p.v, T, p.m, self.rho_free, self.T_free,
+               self.F_prev, ref["start"], ref["idx"], ref["g_own"], self.K, self.mu,
+               self.alpha_lin, self.nu_solid, self.F_cur, self.tl_Fr, self.tl_Q, p.p, self.S,
+               p.rho)
 
     def _tl_update_reference(self, restored=None):
         """A new TL reference at the current configuration (``sph_server.solid.total_lagrangian``):
@@ -559,11 +561,12 @@ class Simulation(ArraysMixin, StepMixin):
             if self.tl:
                 self._tl_stress(T)
                 ref = self.tl_ref
-                tl_momentum(self.solid, ref["isolated"], p.x, p.m, self.tl_Fr, self.tl_Q,
-                            ref["start"], ref["idx"], ref["X"], ref["g_own"], ref["g_mir"],
-                            ref["hg"], ref["wall_start"], ref["wall_idx"], self.h, self.w_norm,
-                            self.kernel, self.w_dp, self.c2_solid, p.rho,
-                            1.0 / self.solid_inertia, a)
+                momentum = tl_momentum_3d if self.dim == 3 else tl_momentum
+                momentum(self.solid, ref["isolated"], p.x, p.m, self.tl_Fr, self.tl_Q,
+                         ref["start"], ref["idx"], ref["X"], ref["g_own"], ref["g_mir"],
+                         ref["hg"], ref["wall_start"], ref["wall_idx"], self.h, self.w_norm,
+                         self.kernel, self.w_dp, self.c2_solid, p.rho,
+                         1.0 / self.solid_inertia, a)
                 return
             elastic_stress(p.rho, self.S, T, self.solid, self.rho_free, self.T_free,
                            self.c2_solid, self.alpha_lin, self.eps_as, p.p, self.sig, self.R_as)

@@ -303,3 +303,51 @@ def test_formulation_keys_are_validated():
     sc = scene([solid_box(3, 3)], solver={"solid_substeps": 8})
     assert sc.solver.solid_formulation == "updated" and sc.solver.solid_hourglass == 0.1
     assert not Simulation.from_scene(sc).tl
+
+
+@pytest.mark.parametrize("clamp", [True, False])
+def test_3d_scalar_kernels_match_the_generic_ones(clamp):
+    """``tl_stress_3d`` / ``tl_momentum_3d`` (the sums in scalars) against ``tl_stress`` /
+    ``tl_momentum`` on a 3D block on a wall (clamp: walls in the reference; contact: the
+    contact loop), deformed non-affinely, moving, heated, with F_prev != I, viscosity and
+    hourglass on: every output equal to 1e-12 of its scale."""
+    from sph_server.solid.total_lagrangian import tl_momentum_3d, tl_stress_3d
+
+    dim, n = 3, 6
+    blk = lattice_block(n, dim)
+    wall = lattice_block(n, dim)[: n * n * 2].copy()
+    wall[:, 2] = -(wall[:, 2] - 0.5 * DX) - 0.5 * DX  # two layers below z = 0
+    x = np.vstack([blk, wall])
+    N = x.shape[0]
+    solid = np.zeros(N, dtype=np.int8)
+    solid[: blk.shape[0]] = 1
+    fixed = (1 - solid).astype(np.int8)
+    rng = np.random.default_rng(3)
+    h = 1.3 * DX
+    kernel = kernel_code("wendland_c2")
+    w_norm = kernel_sigma(h, dim, kernel)
+    start, idx = build_cell_list(x, 2 * h * 1.1, None, None)
+    rho = np.full(N, IRON.rho_s)
+    m = rho * DX ** dim
+    K, mu = elastic_moduli(IRON.E, IRON.nu, dim)
+    ref = tl_reference(solid, fixed, x, m, rho, start, idx, h, w_norm, kernel, clamp, IRON.E, 0.1)
+    rs, ri, rX, g_own, g_mir, hg, ws, wi, iso = ref
+    y = x.copy()
+    y[solid == 1] += 3e-3 * DX * rng.standard_normal((blk.shape[0], dim))
+    v = np.zeros_like(x)
+    v[solid == 1] = rng.standard_normal((blk.shape[0], dim))
+    F_prev = np.tile(np.eye(dim), (N, 1, 1)) + 1e-3 * rng.standard_normal((N, dim, dim))
+    T = 300.0 + 100.0 * rng.random(N)
+    outs = []
+    for stress, mom in ((tl_stress, tl_momentum), (tl_stress_3d, tl_momentum_3d)):
+        F, Fr, Q, S = (np.zeros((N, dim, dim)) for _ in range(4))
+        p, rho_out = np.zeros(N), np.zeros(N)
+        stress(solid, iso, y, v, T, m, rho, np.full(N, 300.0), F_prev, rs, ri, g_own, K, mu,
+               IRON.alpha_lin, 0.5, F, Fr, Q, p, S, rho_out)
+        acc = np.zeros((N, dim))
+        mom(solid, iso, y, m, Fr, Q, rs, ri, rX, g_own, g_mir, hg, ws, wi, h, w_norm, kernel,
+            0.5 * kernel_sigma(h, dim, kernel), K / IRON.rho_s, rho, 1.0, acc)
+        outs.append((F, Fr, Q, S, p, rho_out, acc))
+    for a, b in zip(*outs):
+        assert np.allclose(a, b, rtol=0, atol=1e-12 * np.abs(a).max()), np.abs(a - b).max()
+    assert np.abs(outs[0][-1]).max() > 0
