@@ -77,7 +77,10 @@ Two users of the kernels:
   step) and the solid and clamp pairs (fast, every substep of its own stable step:
   :func:`solid_substep_predict`, :func:`solid_substep_correct`, :func:`solid_kick`; in 3D the
   fast rates come from :func:`solid_internal_rates_3d`, the same arithmetic with the pair
-  sums in scalars).
+  sums in scalars).  With ``[solver] solid_formulation = "total_lagrangian"`` the substeps'
+  fast rates come instead from ``sph_server.solid.total_lagrangian`` (deformation gradient of
+  a reference configuration, St Venant-Kirchhoff stress with the thermal strain, hourglass
+  control); the slow rates (the melt's reaction, gravity) stay :func:`solid_rates`'.
 * ``sph_server.solid.standalone.ElasticSolid``, a standalone integrator (velocity Verlet
   with a predicted rate evaluation, as ``sph_server.solver.integrator``) for a solid alone
   with clamped particles, kept as the reference that the in-simulation solid is compared

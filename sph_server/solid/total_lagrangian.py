@@ -1,4 +1,4 @@
-"""Total-Lagrangian substep of the elastic solid (``[solver] solid_formulation = "total_lagrangian"``).
+"""Total-Lagrangian substep of the elastic solid (``[solver] solid_formulation``).
 
 The solid's fast rates (its own stress, the clamp or contact of the walls: what the substeps
 of ``Simulation._multirate_step`` integrate) from the deformation gradient of a reference
@@ -229,7 +229,8 @@ def tl_stress(solid, isolated, x, v, T, m, rho_free, T_free, F_prev, ref_start, 
     bulk, shear_mod : Pa (K, mu);  alpha_lin : 1/K;  nu_visc : m^2/s — the Kelvin-Voigt
     viscosity over the density, ``eta / rho = alpha c h / (2 (dim + 2))`` (0: none).
     Writes on solid rows: out_F (n, dim, dim) — F;  out_Fr (n, dim, dim) — F_rel = F F_prev^-1,
-    the deformation since the reference (the hourglass term's);  out_Q (n, dim, dim) N m — V0 P F_prev^T / J_prev;
+    the deformation since the reference (the hourglass term's);
+    out_Q (n, dim, dim) N m — V0 P F_prev^T / J_prev;
     out_p (n,) Pa, out_S (n, dim, dim) Pa — pressure and deviator of F S F^T / J;
     out_rho (n,) kg/m^3 — rho_free / J.
     """
@@ -315,7 +316,7 @@ def tl_stress(solid, isolated, x, v, T, m, rho_free, T_free, F_prev, ref_start, 
             for b in range(dim):
                 out_S[i, a, b] = sig[a, b] + (p if a == b else 0.0)
         if nu_visc > 0.0 and ok:
-            # Kelvin-Voigt: P += J (2 eta rho sym(L)) F^-T, L = dF/dt F^-1
+            # Kelvin-Voigt: P += J (2 eta sym(L)) F^-T, eta = rho nu_visc, L = dF/dt F^-1
             L = np.empty((dim, dim))
             for a in range(dim):
                 for b in range(dim):

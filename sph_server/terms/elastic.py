@@ -6,7 +6,8 @@
   walls and they take the reaction pair by pair.  Its integrated state (the deviatoric stress
   ``S``, its stress-free ``rho_free``, ``T_free``, ``w_ref``) lives beside x, v, rho in the Simulation,
   which integrates it (and, with ``[solver] solid_substeps``, in substeps:
-  ``Simulation._multirate_step``).
+  ``Simulation._multirate_step``; with ``[solver] solid_formulation = "total_lagrangian"``
+  the substeps' own rates are ``sph_server.solid.total_lagrangian``'s).
 * ``rigid`` — the "none" of this kind: solid particles stay fixed, are walls for the melt
   (``sph_server.terms.fluid``) and only conduct heat.
 
