@@ -251,7 +251,8 @@ class SolverConfig:
         reference configuration updated at every neighbour build and phase change, St
         Venant-Kirchhoff stress with the thermal strain, Kelvin-Voigt damping from
         ``[physics] solid_viscosity``, hourglass control; a cheaper pair loop).  Needs
-        substeps (refused with ``solid_substeps = 1``).
+        substeps (refused with ``solid_substeps = 1``); not with ``[domain] symmetry`` yet
+        (refused when the simulation is built).
     solid_hourglass : float — gamma >= 0 of the total-Lagrangian hourglass control
         [Ganzenmueller15] (read with ``solid_formulation = "total_lagrangian"`` only).
         Default 0.1.
