@@ -252,7 +252,8 @@ class SolverConfig:
         Venant-Kirchhoff stress with the thermal strain, Kelvin-Voigt damping from
         ``[physics] solid_viscosity``, hourglass control; a cheaper pair loop).  Needs
         substeps (refused with ``solid_substeps = 1``); not with ``[domain] symmetry`` yet
-        (refused when the simulation is built).
+        (refused when the simulation is built).  Experimental: it broke on the tiny weld to
+        120 µs (solidifying spatter; ``docs/results.md``, issue 17 ninth pass).
     solid_hourglass : float — gamma >= 0 of the total-Lagrangian hourglass control
         [Ganzenmueller15] (read with ``solid_formulation = "total_lagrangian"`` only).
         Default 0.1.
