@@ -107,32 +107,38 @@ def tl_reference(solid, wall, x, m, rho, nbr_start, nbr_idx, h, w_norm, kernel, 
     isolated = np.zeros(n, dtype=np.int8)
     Bi = np.empty((dim, dim))
     out = np.empty((dim, dim))
-    for i in range(n):
-        if not solid[i]:
-            continue
-        for a in range(dim):
-            for b in range(dim):
-                Bi[a, b] = 0.0
-        for kk in range(nbr_start[i], nbr_start[i + 1]):
-            j = nbr_idx[kk]
-            if j == i or not (solid[j] or (clamp and wall[j])):
+    # B of every solid row over its non-isolated neighbours, again until no row becomes
+    # isolated: B_i must sum exactly the pairs that i's rows hold, or F_i != I at the reference
+    changed = True
+    while changed:
+        changed = False
+        for i in range(n):
+            if not solid[i] or isolated[i]:
                 continue
-            r2 = 0.0
-            for d in range(dim):
-                r2 += (x[i, d] - x[j, d]) ** 2
-            if r2 >= r2max:
-                continue
-            Fk = kernel_dw_over_r(math.sqrt(r2), h, w_norm, kernel)
-            Vj = m[j] / rho[j]
             for a in range(dim):
                 for b in range(dim):
-                    Bi[a, b] -= Vj * Fk * (x[i, a] - x[j, a]) * (x[i, b] - x[j, b])
-        if invert(Bi, out):
-            for a in range(dim):
-                for b in range(dim):
-                    Binv[i, a, b] = out[a, b]
-        else:
-            isolated[i] = 1
+                    Bi[a, b] = 0.0
+            for kk in range(nbr_start[i], nbr_start[i + 1]):
+                j = nbr_idx[kk]
+                if j == i or not ((solid[j] and not isolated[j]) or (clamp and wall[j])):
+                    continue
+                r2 = 0.0
+                for d in range(dim):
+                    r2 += (x[i, d] - x[j, d]) ** 2
+                if r2 >= r2max:
+                    continue
+                Fk = kernel_dw_over_r(math.sqrt(r2), h, w_norm, kernel)
+                Vj = m[j] / rho[j]
+                for a in range(dim):
+                    for b in range(dim):
+                        Bi[a, b] -= Vj * Fk * (x[i, a] - x[j, a]) * (x[i, b] - x[j, b])
+            if invert(Bi, out):
+                for a in range(dim):
+                    for b in range(dim):
+                        Binv[i, a, b] = out[a, b]
+            else:
+                isolated[i] = 1
+                changed = True
     # count
     ref_start = np.zeros(n + 1, dtype=np.int64)
     wall_start = np.zeros(n + 1, dtype=np.int64)

@@ -351,3 +351,36 @@ def test_3d_scalar_kernels_match_the_generic_ones(clamp):
     for a, b in zip(*outs):
         assert np.allclose(a, b, rtol=0, atol=1e-12 * np.abs(a).max()), np.abs(a - b).max()
     assert np.abs(outs[0][-1]).max() > 0
+
+
+def test_reference_with_isolated_rows_is_stress_free():
+    """A 2D block with a particle off its corner that sees only the corner particle (its B
+    has rank 1: isolated, no pairs) and a lone one: at the reference every row's F is I to
+    1e-12 — the corner's B sums exactly the pairs it holds, the isolated neighbour left out of
+    both (before, B kept it and the corner started strained)."""
+    dim = 2
+    blk = lattice_block(6, dim)
+    extra = np.array([[7.3 * DX, 7.3 * DX], [-3.0 * DX, -3.0 * DX]])
+    x = np.vstack([blk, extra])
+    n = x.shape[0]
+    h = 1.3 * DX
+    kernel = kernel_code("wendland_c2")
+    w_norm = kernel_sigma(h, dim, kernel)
+    start, idx = build_cell_list(x, 2 * h * 1.1, None, None)
+    solid = np.ones(n, dtype=np.int8)
+    rho = np.full(n, IRON.rho_s)
+    m = rho * DX ** dim
+    rs, ri, rX, g_own, g_mir, hg, ws, wi, iso = tl_reference(
+        solid, np.zeros(n, dtype=np.int8), x, m, rho, start, idx, h, w_norm, kernel, True,
+        IRON.E, 0.1)
+    assert iso[-1] == 1 and iso[-2] == 1 and iso[:-2].sum() == 0
+    corner = np.argmax(blk[:, 0] + blk[:, 1])
+    assert np.linalg.norm(x[corner] - x[-2]) < 2 * 1.3 * DX  # the corner sees it
+    K, mu = elastic_moduli(IRON.E, IRON.nu, dim)
+    F, Fr, Q, S = (np.zeros((n, dim, dim)) for _ in range(4))
+    p, rho_out = np.zeros(n), np.zeros(n)
+    tl_stress(solid, iso, x, np.zeros_like(x), np.full(n, 300.0), m, rho, np.full(n, 300.0),
+              np.tile(np.eye(dim), (n, 1, 1)), rs, ri, g_own, K, mu, IRON.alpha_lin, 0.0,
+              F, Fr, Q, p, S, rho_out)
+    assert np.allclose(F, np.eye(dim), rtol=0, atol=1e-12), np.abs(F - np.eye(dim)).max()
+    assert np.abs(p).max() < 1e-6 * K * 1e-6
