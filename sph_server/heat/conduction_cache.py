@@ -42,7 +42,7 @@ from numba import njit, prange
 from sph_server.base.kernels import kernel_dw_over_r, support_radius2
 from sph_server.base.particles import HEAT_ADIABATIC, HEAT_FREE
 from sph_server.heat.heat_conduction import (HEAT_ETA2, heat_pair, listed_row_dh, mirror_depths,
-                                             mirror_pair)
+                                             mirror_pair, mirror_pair_symmetric)
 
 #: "every row" for the rows of the normalisation in :func:`rigid_pairs`
 _NO_ROWS = np.zeros(0, dtype=np.int8)
@@ -90,13 +90,14 @@ def plane_changed(plane_n, plane_d, n_ref, d_ref, changed):
 @njit(cache=True, parallel=True)
 def _rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, kernel, w_norm,
                  want, write, pair_start, mirror_start, pair_j, pair_F, pair_r2, pair_m,
-                 mirror_f, mirror_F, mirror_r2, norm_rows, out_c):
+                 mirror_f, mirror_F, mirror_r2, norm_rows, out_c, symmetric):
     """Count (``write`` False: pair_start[i + 1], mirror_start[i + 1] = row i's counts) or
     write the rigid pairs of the rows in ``want`` (:func:`rigid_pairs`); with ``write`` and
     ``out_c`` not empty, also the Laplacian normalisation of the rows in ``norm_rows`` (empty:
     every row) into ``out_c``, by the arithmetic of
     :func:`sph_server.heat.heat_conduction._laplacian_normalisation` on the distances and
-    kernel gradients the pairs take (one pass over each row's list for both)."""
+    kernel gradients the pairs take (one pass over each row's list for both); ``symmetric``:
+    the mirror terms by :func:`~sph_server.heat.heat_conduction.mirror_pair_symmetric`."""
     n, dim = x.shape
     r2max = support_radius2(h)
     mirror = plane_d.shape[0] > 0
@@ -145,7 +146,10 @@ def _rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, ke
             rm2 = -1.0
             f = 0.0
             if heat_bc[j] == HEAT_FREE and (surf_i or (mirror and plane_d[j] > 0.0)):
-                rm2, f = mirror_pair(x, m, rho, i, j, plane_n, plane_d, r2, dim)
+                if symmetric:
+                    rm2, f = mirror_pair_symmetric(x, m, rho, i, j, plane_n, plane_d, r2, dim)
+                else:
+                    rm2, f = mirror_pair(x, m, rho, i, j, plane_n, plane_d, r2, dim)
                 has_mirror = 0.0 < rm2 < r2max
             if write:
                 pair_j[p] = j
@@ -168,7 +172,7 @@ def _rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, ke
 
 
 def rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, kernel, w_norm,
-                want, carry=None, norm=None):
+                want, carry=None, norm=None, symmetric=False):
     """The conduction pairs of the free rows in ``want``, listed for a loop that keeps them
     while nothing near those rows moves: every j of row i's neighbour list that conducts
     and lies within 2h, in list order, with ``r2 = |x_ij|^2`` and ``F = (1/r) dW/dr``, and,
@@ -194,7 +198,12 @@ def rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, ker
     norm : None or ``(rows (n,) int8 or None, out_c (n,) float64)`` — also write the Laplacian
     normalisation of ``rows`` (None: every row) into ``out_c``, as
     :func:`sph_server.heat.heat_conduction.laplacian_normalisation` does (the same arithmetic,
-    in the pass that lists the pairs: the distances and kernel gradients once)."""
+    in the pass that lists the pairs: the distances and kernel gradients once).
+
+    symmetric : the mirror terms by
+    :func:`~sph_server.heat.heat_conduction.mirror_pair_symmetric` (the same bits in both
+    rows of a pair, as :func:`heat_rates_listed` with ``symmetric_mirror``); False: by
+    ``mirror_pair``, as the melt's loop computes them."""
     n = x.shape[0]
     want = np.logical_and(want != 0, heat_bc == HEAT_FREE).astype(np.int8)
     pair_start = np.zeros(n + 1, dtype=np.int64)
@@ -212,7 +221,7 @@ def rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, ker
                      mr20)
     _rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, kernel, w_norm,
                  compute, False, pair_start, mirror_start, ei, e1, e1, ei, e1, e1, e1,
-                 _NO_ROWS, e1)
+                 _NO_ROWS, e1, symmetric)
     np.cumsum(pair_start, out=pair_start)
     np.cumsum(mirror_start, out=mirror_start)
     P, M = int(pair_start[-1]), int(mirror_start[-1])
@@ -224,7 +233,7 @@ def rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, ker
         norm_rows = _NO_ROWS
     _rigid_pairs(x, m, rho, heat_bc, plane_n, plane_d, nbr_start, nbr_idx, h, kernel, w_norm,
                  compute, True, pair_start, mirror_start, pair_j, pair_F, pair_r2, pair_m,
-                 mirror_f, mirror_F, mirror_r2, norm_rows, out_c)
+                 mirror_f, mirror_F, mirror_r2, norm_rows, out_c, symmetric)
     if carry is not None:
         _carry_pairs(x, heat_bc, nbr_start, nbr_idx, rows, origin, r2max, True, pair_start,
                      mirror_start, pair_j, pair_F, pair_r2, pair_m, mirror_f, mirror_F,
@@ -438,7 +447,7 @@ def follow_lagged(x, rho, lag_rows, tol_x, tol_rho, x_geo, rho_geo):
 @njit(cache=True, parallel=True)
 def heat_rates_listed(x, m, rho, rho_geo, T, k, heat_bc, plane_n, plane_d, norm_c, nbr_start,
                       nbr_idx, h, kernel, w_norm, pair_use, pair_start, pair_j, pair_F, pair_r2,
-                      pair_m, mirror_f, mirror_F, mirror_r2, out_dh):
+                      pair_m, mirror_f, mirror_F, mirror_r2, out_dh, symmetric_mirror=False):
     """dh/dt by conduction of every free row: the conduction sum of
     :func:`sph_server.fluid.wcsph.fluid_rates` on its own (the same terms in the same order),
     the rows of ``pair_use`` from their listed pairs (:func:`rigid_pairs`), the others from
@@ -448,7 +457,12 @@ def heat_rates_listed(x, m, rho, rho_geo, T, k, heat_bc, plane_n, plane_d, norm_
     m : (n,) kg;  rho : (n,) kg/m^3 — the densities of each pair's ``m_j / (rho_i rho_j)``;
     rho_geo : (n,) kg/m^3 — those of the geometry (the mirror weights' spacing);
     T : (n,) K;  k : (n,) W/(m K);  heat_bc : (n,) int8;  plane_n, plane_d, norm_c, the CSR
-    list, h, kernel, w_norm, the pair lists: as ``fluid_rates``;  out_dh : (n,) W/kg."""
+    list, h, kernel, w_norm, the pair lists: as ``fluid_rates``;  out_dh : (n,) W/kg.
+    symmetric_mirror : the mirror terms of the rows from the list by
+    :func:`~sph_server.heat.heat_conduction.mirror_pair_symmetric` (the same bits in both
+    rows of a pair, so ``sum_i m_i dh_i = 0`` to round-off even where a mirror depth is zero
+    in exact arithmetic; the listed pairs then from ``rigid_pairs(symmetric=True)``);
+    False: by ``mirror_pair``, the melt loop's terms bit for bit."""
     n, dim = x.shape
     eta2_heat = HEAT_ETA2 * h * h
     r2max = support_radius2(h)
@@ -480,7 +494,11 @@ def heat_rates_listed(x, m, rho, rho_geo, T, k, heat_bc, plane_n, plane_d, norm_
             qh = heat_pair(m[j], rho_i, rho[j], k[i], k[j], T[i], T[j], F, r2, eta2_heat)
             if heat_bc[j] == HEAT_FREE:
                 if surf_i or (mirror and plane_d[j] > 0.0):
-                    rm2, f = mirror_pair(x, m, rho_geo, i, j, plane_n, plane_d, r2, dim)
+                    if symmetric_mirror:
+                        rm2, f = mirror_pair_symmetric(x, m, rho_geo, i, j, plane_n, plane_d,
+                                                       r2, dim)
+                    else:
+                        rm2, f = mirror_pair(x, m, rho_geo, i, j, plane_n, plane_d, r2, dim)
                     if 0.0 < rm2 < r2max:
                         Fm = kernel_dw_over_r(rm2 ** 0.5, h, w_norm, kernel)
                         qh += f * heat_pair(m[j], rho_i, rho[j], k[i], k[j], T[i], T[j], Fm,

@@ -216,6 +216,37 @@ def mirror_pair(x, m, rho, i, j, plane_n, plane_d, r2, dim):
     return r2 + 4.0 * ai * aj, (ai + aj) / da
 
 
+@njit(cache=True)
+def _first_by_position(x, i, j, dim):
+    """Whether particle i comes before j by position, x then y then z (by row where the
+    positions are the same): an order that a renumbering of the rows leaves as it is."""
+    for d in range(dim):
+        if x[i, d] != x[j, d]:
+            return x[i, d] < x[j, d]
+    return i <= j
+
+
+@njit(cache=True)
+def mirror_pair_symmetric(x, m, rho, i, j, plane_n, plane_d, r2, dim):
+    """:func:`mirror_pair` evaluated with the pair's particles in one order, the one of
+    them first by position (x, then y, then z) first: the same bits in row i and in row j,
+    and after any renumbering of the rows (a neighbour build reorders them; the pairs it
+    carries keep their bits), so a pair's mirror term is counted in both rows or in neither.
+
+    :func:`mirror_pair` is symmetric in i and j only to round-off (the plane point ``q`` of
+    :func:`mirror_depths` is summed in the row's order).  Where a depth is zero in exact
+    arithmetic — a particle on the pair's common plane, as at an edge of a lattice block,
+    one particle on a side face (normal -x), the other on the bottom face (normal -z) — the
+    two rows can round it to opposite signs: one row then adds a mirror term of weight
+    ``f ~ 0.7`` that the other lacks, and ``sum_i m_i dh_i != 0`` (measured on the tiny
+    weld's wall with the lagged conduction: docs/results.md, issue 17, ninth pass).
+    ``r_m^2 = r^2 + 4 a_i a_j`` and ``f`` are symmetric expressions of (a_i, a_j), so the
+    values of one order serve both rows."""
+    if _first_by_position(x, i, j, dim):
+        return mirror_pair(x, m, rho, i, j, plane_n, plane_d, r2, dim)
+    return mirror_pair(x, m, rho, j, i, plane_n, plane_d, r2, dim)
+
+
 def surface_planes(x, m, rho, heat_bc, nbr_start, nbr_idx, h, kernel, w_norm, out_n, out_d,
                    rows=None):
     """Local surface plane of every free particle whose conduction support is truncated.

@@ -362,7 +362,7 @@ class Conduction(TermBase):
             live = sim.particles
             heat_rates_listed(p.x, live.m, live.rho, p.rho, T_cond, sim.k, live.heat_bc,
                               sim.plane_n, sim.plane_d, sim.norm_c, sim.nbr_start, sim.nbr_idx,
-                              sim.h, sim.kernel, sim.w_norm, *self.pairs, r.dh)
+                              sim.h, sim.kernel, sim.w_norm, *self.pairs, r.dh, True)
         elif not self.fused:
             heat_rates(p.x, p.m, p.rho, T_cond, sim.k, p.heat_bc, sim.plane_n,
                        sim.plane_d, sim.norm_c, sim.nbr_start, sim.nbr_idx, sim.h,
@@ -375,7 +375,8 @@ class Conduction(TermBase):
             p = sim.particles
         cached, *lists = rigid_pairs(p.x, p.m, p.rho, p.heat_bc, sim.plane_n, sim.plane_d,
                                      sim.nbr_start, sim.nbr_idx, sim.h, sim.kernel,
-                                     sim.w_norm, self._pending_want, self._pending_carry, norm)
+                                     sim.w_norm, self._pending_want, self._pending_carry, norm,
+                                     symmetric=self.lag)
         self._pending_carry = None
         self._cached = cached
         self.pairs = (cached.copy(), *lists)

@@ -12,9 +12,10 @@ Checked here:
 * a heated free elastic block that expands by ~0.06 dx: its temperature field against the
   exact-geometry run within the admitted error (3.75 tau of what conduction changed,
   ``conduction_cache``'s module docstring) and the error falling as tau is halved twice;
-* energy: the listed pairs' weights are pairwise the same both ways (r^2 and F bit for bit,
-  the mirror terms to round-off, as in the exact sum) and the conduction sum
-  conserves energy to round-off (the block, and a melting elastic plate, whose enthalpy
+* energy: the listed pairs' weights are pairwise the same both ways (r^2, F and the mirror
+  terms bit for bit) and the conduction sum conserves energy to round-off, also where a
+  pair's mirror depth is zero in exact arithmetic (two particles of a wall block's edge, as
+  in the tiny weld: ``mirror_pair_symmetric``) (the block, and a melting elastic plate, whose enthalpy
   book closes too); a resume from ``state()`` is bit for bit.
 
 (The key off was also checked against the code before it, on the melt-pool plate of
@@ -30,7 +31,8 @@ from sph_server.base.scene import SceneError
 from sph_server.fluid.boundary import wall_temperatures
 from sph_server.fluid.wcsph import fluid_rates
 from sph_server.heat.conduction_cache import heat_rates_listed
-from sph_server.heat.heat_conduction import heat_rates, laplacian_normalisation, surface_planes
+from sph_server.heat.heat_conduction import (heat_rates, laplacian_normalisation, mirror_pair,
+                                             mirror_pair_symmetric, surface_planes)
 from sph_server.heat.phase_change import PhaseChangeStep
 from sph_server.solver.simulation import Simulation
 from sph_server.terms import Rates
@@ -62,7 +64,9 @@ def _conduction_rate(sim):
 
 def _exact_rate(sim, x, rho_geo):
     """The conduction sum with every plane, wall temperature and normalisation computed
-    afresh at positions ``x`` and geometry densities ``rho_geo``, every pair from the list."""
+    afresh at positions ``x`` and geometry densities ``rho_geo``, every pair from the list
+    (the mirror terms in the pair's one order, ``mirror_pair_symmetric``, as the term
+    computes them with the key on)."""
     p = sim.particles
     n = p.n
     plane_n, plane_d = np.empty((n, sim.dim)), np.empty(n)
@@ -79,7 +83,7 @@ def _exact_rate(sim, x, rho_geo):
     heat_rates_listed(x, p.m, p.rho, rho_geo, T, sim.k, p.heat_bc, plane_n, plane_d, c,
                       sim.nbr_start, sim.nbr_idx, sim.h, sim.kernel, sim.w_norm,
                       np.zeros(0, dtype=np.int8), np.zeros(1, dtype=np.int64), ei, e1, e1, ei,
-                      e1, e1, e1, out)
+                      e1, e1, e1, out, True)
     return out
 
 
@@ -229,9 +233,9 @@ def test_lagged_block_temperature_converges_to_the_exact_geometry():
 
 def _listed_pairs_are_symmetric(cond):
     """Every listed pair in use whose partner row's list is in use too holds the same r^2
-    and F in both rows' lists, bit for bit, and the same mirror terms to round-off (as the
-    exact sum: ``mirror_depths`` adds the two plane points in the row's order); returns the
-    count checked."""
+    and F in both rows' lists, and the same mirror terms, bit for bit (the lagged path
+    evaluates them in the pair's one order, ``mirror_pair_symmetric``); returns the count
+    checked."""
     use, start, pj, pF, pr2, pm, mf, mF, mr2 = cond.pairs
     checked = 0
     for i in np.flatnonzero(use):
@@ -244,9 +248,9 @@ def _listed_pairs_are_symmetric(cond):
             b = back[0]
             assert pF[kk] == pF[b] and pr2[kk] == pr2[b]
             assert (pm[kk] < 0) == (pm[b] < 0)
-            if pm[kk] >= 0:  # the pair's plane point sums x_i, x_j in the row's order
-                assert np.allclose([mf[pm[kk]], mF[pm[kk]], mr2[pm[kk]]],
-                                   [mf[pm[b]], mF[pm[b]], mr2[pm[b]]], rtol=1e-13, atol=0.0)
+            if pm[kk] >= 0:
+                assert (mf[pm[kk]], mF[pm[kk]], mr2[pm[kk]]) == (mf[pm[b]], mF[pm[b]],
+                                                                 mr2[pm[b]])
             checked += 1
     return checked
 
@@ -293,3 +297,72 @@ def test_resume_with_the_lagged_conduction_is_bit_for_bit():
     assert a.keys() == b.keys()
     for key in a:
         assert np.array_equal(a[key], b[key]), key
+
+
+def _wall_edge_pair():
+    """Two particles of the tiny weld's wall (``benchmarks/elastic_weld.py --scene tiny3``,
+    tau = 0.05, t = 101.4 us: ``docs/results.md``, issue 17, ninth pass), as the lagged
+    conduction saw them: one on the block's -x face, (-5.5, -3.5, -7.5) dx, the other on its
+    bottom face, (-3.5, -2.5, -8.5) dx, r = 6^(1/2) dx, their planes as computed then
+    (normals -x and -z to 1e-16, d = dx/2).  The first lies on the pair's common plane in
+    exact arithmetic (normal (-1, 0, -1)/2^(1/2) through the mean plane point).  Returns
+    x (2, 3) m, m (2,) kg, rho (2,) kg/m^3, plane_n (2, 3), plane_d (2,) m, r2 m^2."""
+    x = np.array([[-0.00022, -0.00014, -0.00030000000000000003],
+                  [-0.00014, -9.999999999999999e-05, -0.00034]])
+    plane_n = np.array([[-1.0, -1.1589964302186752e-16, 1.2085460438018382e-16],
+                        [-1.3737473607371176e-16, -8.297802850089973e-18, -1.0]])
+    plane_d = np.array([2.0000000000000025e-05, 2.0000000000000022e-05])
+    rho = np.full(2, 7874.0)
+    m = np.full(2, 5.039360000000001e-10)
+    r2 = float(np.sum((x[0] - x[1]) ** 2))
+    return x, m, rho, plane_n, plane_d, r2
+
+
+def test_mirror_term_at_a_zero_depth_is_the_same_in_both_rows():
+    """At the wall edge pair, ``mirror_pair`` rounds the zero depth to opposite signs in
+    the two rows (the defect: one row has a mirror term of weight ~0.7, the other none);
+    ``mirror_pair_symmetric`` gives both rows, and both numberings of the rows, the same
+    bits, and the mirror weight ``f = (a_i + a_j) / max(|a_i - a_j|, dx)`` = 2^(-1/2) with
+    a = (0, 2^(-1/2) dx), r_m = r."""
+    x, m, rho, pn, pd, r2 = _wall_edge_pair()
+    forward = mirror_pair(x, m, rho, 0, 1, pn, pd, r2, 3)
+    backward = mirror_pair(x, m, rho, 1, 0, pn, pd, r2, 3)
+    assert (forward[0] > 0.0) != (backward[0] > 0.0)  # the premise: one row only
+    both = {mirror_pair_symmetric(x, m, rho, 0, 1, pn, pd, r2, 3),
+            mirror_pair_symmetric(x, m, rho, 1, 0, pn, pd, r2, 3),
+            mirror_pair_symmetric(x[::-1].copy(), m, rho, 0, 1, pn[::-1].copy(), pd[::-1].copy(),
+                                  r2, 3),
+            mirror_pair_symmetric(x[::-1].copy(), m, rho, 1, 0, pn[::-1].copy(), pd[::-1].copy(),
+                                  r2, 3)}
+    assert len(both) == 1
+    rm2, f = both.pop()
+    if rm2 > 0.0:
+        assert rm2 == pytest.approx(r2, rel=1e-12)
+        assert f == pytest.approx(2.0 ** -0.5, rel=1e-12)
+
+
+def test_lagged_sum_conserves_energy_at_a_zero_mirror_depth():
+    """The conduction sum of the wall edge pair at 334 and 307 K (their temperatures then):
+    with the mirror terms in each row's order, sum m dh is off by the one-row mirror term
+    (~0.4 of the pair's flux); in the pair's one order (``symmetric_mirror``, the lagged
+    path) sum m dh = 0 to round-off."""
+    x, m, rho, pn, pd, _ = _wall_edge_pair()
+    T = np.array([333.67095006, 307.06267818])
+    k = np.array([76.59720834319282, 79.44429343487195])
+    bc = np.zeros(2, dtype=np.int8)
+    start = np.array([0, 2, 4], dtype=np.int64)
+    idx = np.array([0, 1, 1, 0], dtype=np.int32)
+    h = 1.3 * 4e-5
+    from sph_server.base.kernels import WENDLAND_C2, kernel_sigma
+    w = kernel_sigma(h, 3, WENDLAND_C2)
+    e1, ei = np.zeros(0), np.zeros(0, dtype=np.int32)
+    none = (np.zeros(0, dtype=np.int8), np.zeros(1, dtype=np.int64), ei, e1, e1, ei, e1, e1, e1)
+    sums = []
+    for symmetric in (False, True):
+        dh = np.empty(2)
+        heat_rates_listed(x, m, rho, rho, T, k, bc, pn, pd, np.ones(2), start, idx, h,
+                          WENDLAND_C2, w, *none, dh, symmetric)
+        assert dh[0] < 0.0 < dh[1]  # heat flows from the hotter to the colder
+        sums.append(abs(np.sum(m * dh)) / np.sum(m * np.abs(dh)))
+    assert sums[0] > 0.1  # the defect, before the fix
+    assert sums[1] < 1e-15
