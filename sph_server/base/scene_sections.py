@@ -259,7 +259,10 @@ class SolverConfig:
     solid_conduction_density_tolerance : float or None — the density's share of the above,
         in (0, 0.25]: the lagged density follows once it is off by more than this fraction
         (a heated solid's density falls by ~5 % towards the melting point, while it moves by
-        a few hundredths of dx).  None (default): tau itself.
+        a few hundredths of dx).  None (default): tau itself.  Measured: the tiny spot
+        weld's elastic plate at tau = 0.05 ends elsewhere with this at 0.05 (top layer
+        ~100 um up) and within the ray-seed spread of tau = 0 with it at 0.005
+        (docs/results.md, issue 17, ninth pass).
     """
 
     dx: float | None = None

@@ -31,8 +31,15 @@ row's), with the live densities in each pair's ``m_j / (rho_i rho_j)``
 
 so each row's conduction rate errs by O(tau + tau_rho) of its own size.  Each pair's weight is a
 function of ``x~_i, x~_j`` and the lagged states of their supports only, the same in row i
-and in row j (r^2 and F bit for bit, the mirror terms to round-off, as without the lag), so
-the sum stays pairwise antisymmetric and ``sum_i m_i dh_i = 0`` to round-off."""
+and in row j (r^2, F and the mirror terms bit for bit: the mirror terms are evaluated in
+one order per pair, :func:`~sph_server.heat.heat_conduction.mirror_pair_symmetric`, since
+``mirror_pair`` in each row's order can count a mirror term in one row only where a depth is
+zero in exact arithmetic, as at a lattice block's edge), so the sum stays pairwise
+antisymmetric and ``sum_i m_i dh_i = 0`` to round-off.
+
+The density lag is where the runs show the error acting (docs/results.md, issue 17, ninth
+pass): with tau = tau_rho = 0.05 the tiny weld's elastic plate ends 100 um up, with
+tau = 0.05, tau_rho = 0.005 within the ray-seed spread of the live conduction."""
 
 from __future__ import annotations
 
