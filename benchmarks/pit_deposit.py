@@ -9,10 +9,12 @@ step is taken.
 For each dx the scene ``benchmarks/scenes/dx_seeds/swq_dx35_seed1.toml`` (quarter plate,
 symmetry planes x and y, 3 kW, d = 0.3 mm, 20 000 rays, its coupling keys) is built with
 ``[solver] dx`` replaced, as the runner builds it (``sph_server.run.loop.Run``); the particles
-whose centres lie inside the paraboloid cavity
+whose centres lie inside the cavity
 
-    z > z0 − D (1 − r²/R²),   r = √(x² + y²) < R            (z0: the top particles' centres)
+    z > z0 − d(r),   r = √(x² + y²) < R            (z0: the top particles' centres)
 
+with d(r) = D (1 − r²/R²) (``--shape paraboloid``) or a cone whose tip is rounded by a sphere of
+radius ``--rounding`` (``--shape cone``; :func:`pit_depth`)
 are deleted (``Simulation.delete_particles``), and the runner's own exchange
 (``Run._begin_window``: ``BeamSurface.surface`` → ``encode_stl`` → the tracer in-process as
 ``tests.direct_exchange.DirectExchange``, i.e. ``raytracer_client.client_loop.trace_surface``
@@ -32,14 +34,14 @@ its mirror images', i.e. its power in the full body). Reported (full-body powers
 Each (dx, D) is traced with ``--seeds`` tracer seeds (the ray seed is
 ``surface_seed(seed, step 0)``); the table gives mean ± standard deviation over them.
 
-The reference: the exact smooth cavity (a polar trimesh of the paraboloid and the flat top to
+The reference: the exact smooth cavity (a polar trimesh of d(r) and the flat top to
 the surface's region radius, top at z0, full body, 300 K like the particles) traced with the
 same optics, beam and ray count (same ``trace_surface``); per projected area, the absorbed
 power of the triangles whose centroids lie in |x|, |y| < dx (the bottom column's footprint
 with its three mirror images, / 4 dx²) and in r < R/2 (/ π R²/4).
 
     PYTHONPATH=$PWD python benchmarks/pit_deposit.py --dx 50 35 25 --depth 0 150 300 --seeds 1 2 3
-        [--radius 150] [--rays 20000] [--work /work/runs/tracepit/pit] [--json OUT]
+        [--shape paraboloid|cone] [--rounding 50] [--reflection lambert] [--radius 150] [--rays 20000] [--work /work/runs/tracepit/pit] [--json OUT]
 """
 
 from __future__ import annotations
@@ -73,24 +75,59 @@ def pit_scene(dx, n_rays=None, scene_path=SCENE):
     return scene_from_dict(doc, str(scene_path))
 
 
-def inside_paraboloid(x, z0, depth, radius):
-    """(n,) bool: centres x (n, 3) m inside z > z0 − D (1 − r²/R²), r < R (D = 0: none)."""
+def pit_depth(r, depth, radius, shape="paraboloid", rounding=50e-6):
+    """Depth below z0 (m) of the cavity's surface at r (m; 0 for r >= R).
+
+    ``paraboloid``: d = D (1 − r²/R²). ``cone``: a cone d = D_c (1 − r/R) whose tip is rounded
+    by a sphere of radius ρ = ``rounding`` tangent to it (for r < r_t = ρ s / √(1 + s²),
+    s = D_c/R: d = D − ρ + √(ρ² − r²)), D_c chosen so that d(0) = D, i.e.
+    D = D_c + ρ − ρ √(1 + s²) (solved by bisection)."""
+    r = np.asarray(r, dtype=np.float64)
+    if depth <= 0:
+        return np.zeros_like(r)
+    if shape == "paraboloid":
+        return np.where(r < radius, depth * (1.0 - (r / radius) ** 2), 0.0)
+    if shape != "cone":
+        raise ValueError(f"shape must be 'paraboloid' or 'cone', got {shape!r}")
+    rho = rounding
+    lo, hi = depth, depth + 10 * rho
+    for _ in range(200):
+        dc = 0.5 * (lo + hi)
+        if dc + rho - rho * math.sqrt(1 + (dc / radius) ** 2) < depth:
+            lo = dc
+        else:
+            hi = dc
+    sl = dc / radius
+    r_t = rho * sl / math.sqrt(1 + sl * sl)
+    cap = depth - rho + np.sqrt(np.maximum(rho * rho - r * r, 0.0))
+    return np.where(r < r_t, cap, np.where(r < radius, dc * (1.0 - r / radius), 0.0))
+
+
+def inside_pit(x, z0, depth, radius, shape="paraboloid", rounding=50e-6):
+    """(n,) bool: centres x (n, 3) m inside the cavity z > z0 − d(r), r < R (D = 0: none)."""
     if depth <= 0:
         return np.zeros(x.shape[0], dtype=np.bool_)
-    r2 = x[:, 0] ** 2 + x[:, 1] ** 2
-    return (r2 < radius ** 2) & (x[:, 2] > z0 - depth * (1.0 - r2 / radius ** 2))
+    r = np.hypot(x[:, 0], x[:, 1])
+    return (r < radius) & (x[:, 2] > z0 - pit_depth(r, depth, radius, shape, rounding))
+
+
+def inside_paraboloid(x, z0, depth, radius):
+    """(n,) bool: centres x (n, 3) m inside z > z0 − D (1 − r²/R²), r < R (D = 0: none)."""
+    return inside_pit(x, z0, depth, radius, "paraboloid")
 
 
 class CountingExchange:
     """``tests.direct_exchange.DirectExchange`` that also keeps the tracer's ``TraceResult``
     (for ``n_hits``): ``raytracer_client.client_loop.trace`` is wrapped for the call."""
 
-    def __init__(self, run, seed=None):
+    def __init__(self, run, seed=None, reflection=None):
         from tests.direct_exchange import DirectExchange
 
         self.inner = DirectExchange(run)
         if seed is not None:
             self.inner.settings.seed = int(seed)
+        if reflection is not None:  # "specular" (the scene's) or "lambert": a diagnostic switch
+            self.inner.settings.reflection = reflection
         self.trace_result = None
 
     def exchange(self, step, t, stl, temperature, beam):
@@ -109,13 +146,14 @@ class CountingExchange:
             cl.trace = orig
 
 
-def build_pit(dx, depth, radius, work, n_rays=None):
+def build_pit(dx, depth, radius, work, n_rays=None, shape="paraboloid", rounding=50e-6):
     """A ``Run`` of the pit scene at dx with the cavity's particles deleted; returns the Run."""
     from sph_server.run.loop import Run
 
-    run = Run(pit_scene(dx, n_rays), Path(work) / f"dx{dx * 1e6:.0f}_D{depth * 1e6:.0f}", force=True)
+    run = Run(pit_scene(dx, n_rays), Path(work) / f"{shape}_dx{dx * 1e6:.0f}_D{depth * 1e6:.0f}",
+              force=True)
     sim = run.sim
-    gone = inside_paraboloid(sim.particles.x, run.path.z0, depth, radius)
+    gone = inside_pit(sim.particles.x, run.path.z0, depth, radius, shape, rounding)
     if gone.any():
         sim.delete_particles(gone)
         sim.refresh_neighbours()
@@ -153,12 +191,13 @@ def column_stats(run, radius):
             "n_half_columns": int(near.sum()), "tkey_axis": int(tkey[axis])}
 
 
-def run_case(dx, depth, radius, seeds, work, n_rays=None):
+def run_case(dx, depth, radius, seeds, work, n_rays=None, shape="paraboloid", rounding=50e-6,
+             reflection=None):
     """Every seed of one (dx, D): a list of dicts (column_stats + tracer tallies)."""
-    run = build_pit(dx, depth, radius, work, n_rays)
+    run = build_pit(dx, depth, radius, work, n_rays, shape, rounding)
     rows = []
     for s in seeds:
-        ex = CountingExchange(run, s)
+        ex = CountingExchange(run, s, reflection)
         rec = run._begin_window(ex, 0.0)
         tr = ex.trace_result
         row = column_stats(run, radius)
@@ -171,12 +210,13 @@ def run_case(dx, depth, radius, seeds, work, n_rays=None):
     return rows, run
 
 
-def paraboloid_mesh(z0, depth, radius, r_out, n_r=160, n_out=40, n_theta=192):
-    """Triangles (m, 3, 3) m of z = z0 − D (1 − r²/R²) for r < R and z = z0 for R ≤ r ≤ r_out
-    (a polar grid, rings at r_k, n_theta sectors; the centre a fan)."""
+def paraboloid_mesh(z0, depth, radius, r_out, n_r=160, n_out=40, n_theta=192, shape="paraboloid",
+                    rounding=50e-6):
+    """Triangles (m, 3, 3) m of z = z0 − d(r) (:func:`pit_depth`) for r < R and z = z0 for
+    R ≤ r ≤ r_out (a polar grid, rings at r_k, n_theta sectors; the centre a fan)."""
     r_in = np.linspace(0.0, radius, n_r + 1) if depth > 0 else np.linspace(0.0, radius, n_r // 4 + 1)
     r = np.r_[r_in, np.linspace(radius, r_out, n_out + 1)[1:]]
-    z = np.where(r < radius, z0 - depth * (1.0 - (r / radius) ** 2), z0)
+    z = z0 - pit_depth(r, depth, radius, shape, rounding)
     th = np.linspace(0.0, 2 * math.pi, n_theta + 1)
     c, s = np.cos(th), np.sin(th)
     P = np.stack([r[:, None] * c[None, :], r[:, None] * s[None, :],
@@ -192,19 +232,21 @@ def paraboloid_mesh(z0, depth, radius, r_out, n_r=160, n_out=40, n_theta=192):
     return np.concatenate([np.array(tris), t1, t2]).astype(np.float64)
 
 
-def reference(run, depth, radius, dxs, seeds):
+def reference(run, depth, radius, dxs, seeds, shape="paraboloid", rounding=50e-6,
+              reflection=None):
     """The exact cavity traced like the particles' surface: per seed, absorbed W and the
     projected absorbed power density on |x|,|y| < dx (per dx of ``dxs``) and on r < R/2."""
     from protocol.stl import encode_stl
     from sph_server.heat.heat_sources import triangle_centroids_areas
 
-    tri = paraboloid_mesh(run.path.z0, depth, radius, run.path.roi)
+    tri = paraboloid_mesh(run.path.z0, depth, radius, run.path.roi, shape=shape,
+                          rounding=rounding)
     stl = encode_stl(tri)
     cent, areas = triangle_centroids_areas(tri)
     beam = run.beam_at(0.0)
     out = []
     for s in seeds:
-        ex = CountingExchange(run, s)
+        ex = CountingExchange(run, s, reflection)
         res = ex.exchange(0, 0.0, stl, np.full(len(tri), 300.0), beam)
         pw = np.asarray(res.intensity, dtype=np.float64) * areas
         r = np.hypot(cent[:, 0], cent[:, 1])
@@ -229,6 +271,10 @@ def main(argv=None):
     ap.add_argument("--depth", type=float, nargs="+", default=[0.0, 150.0, 300.0], help="µm")
     ap.add_argument("--radius", type=float, default=150.0, help="mouth radius R, µm")
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    ap.add_argument("--shape", choices=["paraboloid", "cone"], default="paraboloid")
+    ap.add_argument("--rounding", type=float, default=50.0, help="cone: tip sphere radius, µm")
+    ap.add_argument("--reflection", choices=["specular", "lambert"], default=None,
+                    help="override the tracer's reflection (default: the scene's, specular)")
     ap.add_argument("--rays", type=int, default=None, help="laser.n_rays (default: the scene's)")
     ap.add_argument("--work", default=None, help="folder for the runs (default: a temp dir)")
     ap.add_argument("--json", default=None)
@@ -242,7 +288,8 @@ def main(argv=None):
     for D in [d * 1e-6 for d in a.depth]:
         run = None
         for dx in dxs:
-            rows, run = run_case(dx, D, R, a.seeds, work, a.rays)
+            rows, run = run_case(dx, D, R, a.seeds, work, a.rays, a.shape, a.rounding * 1e-6,
+                                 a.reflection)
             result["cases"].extend(rows)
             f = {k: _ms([r[k] for r in rows]) for k in
                  ("absorbed_W", "deposited_W", "P_bot_Wm2", "col_bot_Wm2", "top_half_Wm2",
@@ -253,7 +300,7 @@ def main(argv=None):
                              ("P_bot_Wm2", "col_bot_Wm2", "top_half_Wm2", "col_half_Wm2"))
                   + f" {f['refl_per_ray'][0]:5.3f} {(rows[0]['z_bot_m'] - rows[0]['z0_m']) * 1e6:7.1f}"
                   f" {rows[0]['surface_particles']} {rows[0]['triangles']}", flush=True)
-        ref = reference(run, D, R, dxs, a.seeds)
+        ref = reference(run, D, R, dxs, a.seeds, a.shape, a.rounding * 1e-6, a.reflection)
         for r in ref:
             r["depth_m"] = D
         result["reference"].extend(ref)
