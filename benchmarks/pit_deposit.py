@@ -29,7 +29,10 @@ its mirror images', i.e. its power in the full body). Reported (full-body powers
 * ``top<R/2``: mean of P_i / dx² over the highest particles of the columns within R/2 of the
   axis; ``col<R/2``: the power of those columns / (their count × dx²), i.e. the absorbed
   power per projected area over the disc r < R/2;
-* ``refl``: mean reflections per ray, n_hits / n_rays − 1 (``TraceResult.n_hits``).
+* ``refl``: mean reflections per ray, n_hits / n_rays − 1 (``TraceResult.n_hits``);
+* ``mesh on footprint``: the reconstructed surface's absorbed power (tracer intensity × area)
+  of the triangles with centroids in |x|, |y| < dx over their projected area — the bottom
+  column's footprint before the deposit (the surface written to ``surfaces/surface_0000.stl`` of the run folder).
 
 Each (dx, D) is traced with ``--seeds`` tracer seeds (the ray seed is
 ``surface_seed(seed, step 0)``); the table gives mean ± standard deviation over them.
@@ -38,7 +41,7 @@ The reference: the exact smooth cavity (a polar trimesh of d(r) and the flat top
 the surface's region radius, top at z0, full body, 300 K like the particles) traced with the
 same optics, beam and ray count (same ``trace_surface``); per projected area, the absorbed
 power of the triangles whose centroids lie in |x|, |y| < dx (the bottom column's footprint
-with its three mirror images, / 4 dx²) and in r < R/2 (/ π R²/4).
+with its three mirror images; over their projected area) and in r < R/2 (/ π R²/4).
 
     PYTHONPATH=$PWD python benchmarks/pit_deposit.py --dx 50 35 25 --depth 0 150 300 --seeds 1 2 3
         [--shape paraboloid|cone] [--rounding 50] [--reflection lambert] [--radius 150] [--rays 20000] [--work /work/runs/tracepit/pit] [--json OUT]
@@ -201,6 +204,16 @@ def run_case(dx, depth, radius, seeds, work, n_rays=None, shape="paraboloid", ro
         rec = run._begin_window(ex, 0.0)
         tr = ex.trace_result
         row = column_stats(run, radius)
+        # the reconstructed surface's own power on the bottom footprint, before the deposit
+        from protocol.stl import decode_stl
+        from sph_server.heat.heat_sources import triangle_centroids_areas
+
+        stl = (run.out / "surfaces" / "surface_0000.stl").read_bytes()
+        tri = decode_stl(stl).astype(np.float64)
+        cent, areas = triangle_centroids_areas(tri)
+        pw = np.asarray(ex.inner.results[-1].intensity, dtype=np.float64) * areas
+        sq = (np.abs(cent[:, 0]) < dx) & (np.abs(cent[:, 1]) < dx)
+        row["foot_tri_Wm2"] = float(pw[sq].sum() / _projected_area(tri[sq]))
         row.update({"seed": int(s), "dx_m": dx, "depth_m": depth, "absorbed_W": rec["absorbed_W"],
                     "incident_W": rec["incident_W"], "triangles": rec["triangles"],
                     "surface_particles": rec["surface_particles"],
@@ -208,6 +221,12 @@ def run_case(dx, depth, radius, seeds, work, n_rays=None, shape="paraboloid", ro
                     "z0_m": run.path.z0})
         rows.append(row)
     return rows, run
+
+
+def _projected_area(tri):
+    """Σ over triangles (m, 3, 3) of their area projected on the x-y plane, m²."""
+    e1, e2 = tri[:, 1, :2] - tri[:, 0, :2], tri[:, 2, :2] - tri[:, 0, :2]
+    return float(0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum())
 
 
 def paraboloid_mesh(z0, depth, radius, r_out, n_r=160, n_out=40, n_theta=192, shape="paraboloid",
@@ -255,7 +274,7 @@ def reference(run, depth, radius, dxs, seeds, shape="paraboloid", rounding=50e-6
                "refl_per_ray": float(ex.trace_result.n_hits) / float(ex.trace_result.n_rays) - 1.0}
         for dx in dxs:
             sq = (np.abs(cent[:, 0]) < dx) & (np.abs(cent[:, 1]) < dx)
-            row[f"foot{dx * 1e6:.0f}_Wm2"] = float(pw[sq].sum() / (4 * dx * dx))
+            row[f"foot{dx * 1e6:.0f}_Wm2"] = float(pw[sq].sum() / _projected_area(tri[sq]))
         out.append(row)
     return out
 
@@ -293,13 +312,15 @@ def main(argv=None):
             result["cases"].extend(rows)
             f = {k: _ms([r[k] for r in rows]) for k in
                  ("absorbed_W", "deposited_W", "P_bot_Wm2", "col_bot_Wm2", "top_half_Wm2",
-                  "col_half_Wm2", "refl_per_ray")}
+                  "col_half_Wm2", "refl_per_ray", "foot_tri_Wm2")}
             print(f"{dx * 1e6:5.0f} {D * 1e6:5.0f} {f['absorbed_W'][0]:7.1f}±{f['absorbed_W'][1]:4.1f} "
                   f"{f['deposited_W'][0]:7.1f} "
                   + " ".join(f"{f[k][0] / 1e9:6.2f}±{f[k][1] / 1e9:4.2f}" for k in
                              ("P_bot_Wm2", "col_bot_Wm2", "top_half_Wm2", "col_half_Wm2"))
                   + f" {f['refl_per_ray'][0]:5.3f} {(rows[0]['z_bot_m'] - rows[0]['z0_m']) * 1e6:7.1f}"
-                  f" {rows[0]['surface_particles']} {rows[0]['triangles']}", flush=True)
+                  f" {rows[0]['surface_particles']} {rows[0]['triangles']}"
+                  f"  mesh on footprint {f['foot_tri_Wm2'][0] / 1e9:.2f}±{f['foot_tri_Wm2'][1] / 1e9:.2f}",
+                  flush=True)
         ref = reference(run, D, R, dxs, a.seeds, a.shape, a.rounding * 1e-6, a.reflection)
         for r in ref:
             r["depth_m"] = D
