@@ -76,6 +76,9 @@ class BeamSurface:
     def __init__(self, sim, path, cfg, heating):
         self.sim, self.path, self.cfg, self.heating = sim, path, cfg, heating
         self.surface_idx = np.zeros(0, dtype=np.int64)  # what the last trace was made of
+        #: of the last surface (Delaunay only, else None): (rows (m, 3) int64, images (m, 3)
+        #: int64) — the particle row and mirror image each triangle vertex is, exactly
+        self.vertices = None
         self.motion_listener = None
 
     def on_permute(self, order):
@@ -121,10 +124,14 @@ class BeamSurface:
                                keep, r2_max)
             idx = idx[keep]
             if idx.size < 3:
+                self.vertices = (np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3), dtype=np.int64))
                 return np.zeros((0, 3, 3)), np.zeros(0), int(idx.size)
             pts, pts_T = self.heating.full_body(p.x[idx], p.T[idx])
-            tri, tri_T = reconstruct_delaunay(pts, pts_T)
+            tri, tri_T, vidx = reconstruct_delaunay(pts, pts_T, return_index=True)
+            # the particle row and the mirror image (full_body: image-major) of every vertex
+            self.vertices = (idx[vidx % idx.size], vidx // idx.size)
         else:
+            self.vertices = None
             sel = np.flatnonzero(cand | ((r2 < (self.path.roi + 3 * sim.h) ** 2) & attached))
             if sel.size == 0:
                 return np.zeros((0, 3, 3)), np.zeros(0), 0

@@ -170,7 +170,7 @@ def _check_points_values(points, values, dim):
     return points, values
 
 
-def reconstruct_delaunay(points, values):
+def reconstruct_delaunay(points, values, return_index=False):
     """The paper's surface mesh: Delaunay of (x, y), lifted in z ([Hu16] §4.3).
 
     Parameters
@@ -179,6 +179,8 @@ def reconstruct_delaunay(points, values):
         Surface particle positions (from ``surface_detection``).
     values : (n,) float64
         Value per point (temperature, K).
+    return_index : bool
+        Also return which input point each vertex is (the mesh goes through the points).
 
     Returns
     -------
@@ -187,6 +189,9 @@ def reconstruct_delaunay(points, values):
         (+z, out of the material for a crater).
     tri_values : (m,) float64
         Mean of the three vertex values.
+    vertex_index : (m, 3) int64, only with ``return_index``
+        ``triangles[t, a] == points[vertex_index[t, a]]`` exactly (the coupling's vertex
+        deposit, ``sph_server.heat.heat_sources.deposit_vertices``).
     """
     points, values = _check_points_values(points, values, 3)
     # exact (x, y) duplicates: keep the highest z (module docstring)
@@ -205,6 +210,8 @@ def reconstruct_delaunay(points, values):
     e2 = tri[:, 2, :2] - tri[:, 0, :2]
     cw = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0] < 0
     simplices[cw] = simplices[cw][:, [0, 2, 1]]
+    if return_index:
+        return pts[simplices], vals[simplices].mean(axis=1), keep[simplices].astype(np.int64)
     return pts[simplices], vals[simplices].mean(axis=1)
 
 
