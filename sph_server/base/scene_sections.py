@@ -478,6 +478,21 @@ class CouplingConfig:
         band of "beam", one run to 1.0 ms, not shown to converge to the same limit
         (docs/results.md, "Exchanges at the surface's pace"). A run with "none" and
         ``exchange_trigger_dx`` says so in ``summary.json`` ``stability.warnings``.
+    deposit : "sources" (default) or "vertices" — how a triangle's absorbed power P_s =
+        I_s A_s reaches the particles. "sources": the paper's heat source at the centroid
+        heating every receiver within max(2 r_s, min_reach_dx · dx), q_j += P_s / (ρ_j ζ_s)
+        (eqs. 8–10). "vertices": the triangle's three vertex particles (the Delaunay mesh goes
+        through surface particle centres) take P_s / 3 each, m_a q_a += P_s / 3 — the lumped
+        (nodal) load of a uniform flux on a linear 3-node surface element, ∫ I N_a dA =
+        I_s A_s / 3, a standard finite-element quadrature (Zienkiewicz, Taylor & Zhu, *The
+        Finite Element Method: Its Basis and Fundamentals*, 6th ed.): the power absorbed on a
+        surface element goes to the particles that carry it; local, no reach, Σ m q = Σ P_s
+        exactly. A vertex particle gone before a re-deposit (deleted, or a wall) gives its share
+        to the triangle's other vertex particles; a triangle with none left follows the beam
+        (``source_follow = "beam"``: all of P_s to the first receiving particle below within
+        its reach) or is booked lost ("none")
+        (``sph_server.heat.heat_sources.deposit_vertices``). Needs ``reconstruction =
+        "delaunay"`` (a marching-cubes mesh has no vertex particles); 3D only.
     exchange_trigger_dx : float — optional: exchange as soon as the surface under the beam
         has moved this fraction of dx since the last trace (mean displacement of the traced
         surface particles within the spot radius, plus what evaporation has eaten of them;
@@ -495,8 +510,15 @@ class CouplingConfig:
     surface_z: float | None = None
     source_follow: str = "beam"
     exchange_trigger_dx: float | None = None
+    deposit: str = "sources"
 
     def validate(self, err):
+        if self.deposit not in ("sources", "vertices"):
+            err("deposit", f"must be 'sources' or 'vertices', got {self.deposit!r}")
+        if self.deposit == "vertices" and self.reconstruction != "delaunay":
+            err("deposit", f"'vertices' needs reconstruction = 'delaunay' (the mesh's vertices "
+                           f"are then surface particles), got reconstruction = "
+                           f"{self.reconstruction!r}")
         if self.source_follow not in ("beam", "none"):
             err("source_follow", f"must be 'beam' or 'none', got {self.source_follow!r}")
         if self.exchange_trigger_dx is not None and not (

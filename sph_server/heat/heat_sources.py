@@ -53,6 +53,26 @@ interval, a property of the scheme); with exchanges at the surface's pace
 later, one run to 1.0 ms: not shown to converge to the same limit (docs/results.md,
 "Exchanges at the surface's pace").
 
+The vertex deposit (``coupling.deposit = "vertices"``, :func:`deposit_vertices`)
+-------------------------------------------------------------------------------------
+On the Delaunay mesh, whose vertices are surface particles, a kept triangle s with vertex
+particles (a, b, c) hands its absorbed power to them, one third each:
+
+    m_a q_a += P_s / 3,   P_s = I_s A_s,   likewise b and c,
+
+the lumped (nodal) load of a uniform flux on a linear (3-node) surface element: the
+consistent load ∫_s I N_a dA of a constant flux with the linear shape function N_a is
+I_s A_s / 3 (every N_a integrates to A_s/3), and lumping puts it on the node ([Zie05]
+O. C. Zienkiewicz, R. L. Taylor, J. Z. Zhu, *The Finite Element Method: Its Basis and
+Fundamentals*, 6th ed., §3.2 and ch. 16 on mass/load lumping). Equivalently: the power
+absorbed on a surface element goes to the particles that carry it, by the barycentric
+weight (1/3) of its centroid. It is local (no reach, no dependence on dx beyond the mesh
+itself) and conserves power exactly per triangle. Vertex particles that are gone (deleted,
+or not receiving: walls) give their share to the triangle's remaining vertex particles,
+equally; a triangle with none left follows the beam as the sources do (``follow``: its whole
+power goes to the first receiving particle downstream within its reach, a point load) or,
+without ``follow``, is booked lost.
+
 In 2D scenes (x in the (x, z) plane, mass per unit depth) the caller maps the extruded
 strip to the plane and converts watts to watts per metre of depth before calling; this
 module only needs centroids in the same dimension as the particles.
@@ -68,7 +88,7 @@ from numba import njit
 from scipy.spatial import cKDTree
 
 __all__ = ["DEFAULT_THRESHOLD_W_M2", "DepositResult", "triangle_centroids_areas", "deposit",
-           "accumulate_sources"]
+           "accumulate_sources", "deposit_vertices", "accumulate_vertices"]
 
 #: Intensity threshold below which a triangle is no heat source, W/m² ([Hu16] §4).
 DEFAULT_THRESHOLD_W_M2 = 100.0
@@ -316,6 +336,143 @@ def deposit(centroids, areas, intensity, x, m, rho, can_receive, out_q, *,
     zeta = np.empty(src.size)
     accumulate_sources(pair_src, dst.astype(np.int64), power[src], m, rho, zeta, out_q)
 
+    return DepositResult(
+        deposited_W=float(np.dot(m, out_q)),
+        lost_W=float(power[src[~reached]].sum()),
+        below_threshold_W=below_W,
+        n_kept=int(src.size),
+        n_skipped=int(n_tri - src.size),
+        n_unreached=int(np.count_nonzero(~reached)),
+        n_followed=int(np.count_nonzero(followed)),
+        followed_W=float(power[src[followed]].sum()),
+        follow_distance_m=max_dist,
+    )
+
+
+@njit(cache=True)
+def accumulate_vertices(vertex_rows, live, power_s, out_W):
+    """The vertex deposit's watts: each triangle's P_s shared equally by its live vertices.
+
+    Parameters
+    ----------
+    vertex_rows : (k, 3) int64
+        Receiving particle of each vertex of the k kept triangles.
+    live : (k, 3) bool
+        The vertex can take its share (a triangle's dead vertices give theirs to the others).
+    power_s : (k,) float64, W
+        I_s A_s of each triangle.
+    out_W : (n,) float64, W, output
+        Incremented by the shares (not cleared: the caller adds the followed triangles).
+
+    Returns
+    -------
+    n_none : int — triangles with no live vertex (nothing added for them).
+    """
+    n_none = 0
+    for s in range(vertex_rows.shape[0]):
+        k = 0
+        for a in range(3):
+            if live[s, a]:
+                k += 1
+        if k == 0:
+            n_none += 1
+            continue
+        share = power_s[s] / k
+        for a in range(3):
+            if live[s, a]:
+                out_W[vertex_rows[s, a]] += share
+    return n_none
+
+
+def deposit_vertices(vertex_rows, centroids, areas, intensity, x, m, can_receive, out_q, *,
+                     threshold=DEFAULT_THRESHOLD_W_M2, min_reach=0.0, follow=None):
+    """The vertex deposit (module docstring): P_s / 3 to each vertex particle of triangle s.
+
+    Parameters
+    ----------
+    vertex_rows : (n_tri, 3) int64
+        Row in ``x`` of each triangle vertex's particle; -1 for a particle that is gone.
+    centroids : (n_tri, dim) float64, m — only for the triangles with no vertex left.
+    areas : (n_tri,) float64, m²
+    intensity : (n_tri,) float64, W/m², absorbed intensity from the ray tracer.
+    x : (n, dim) float64, m
+    m : (n,) float64, kg
+    can_receive : (n,) bool
+    out_q : (n,) float64, W/kg, output — overwritten, q_j = (Σ shares of j) / m_j.
+    threshold : float, W/m² — triangles with I_s < threshold are skipped.
+    min_reach : float, m — reach of the beam-following search, max(2 r_s, min_reach).
+    follow : (dim,) float64 or None — beam direction for triangles with no vertex left.
+
+    Returns
+    -------
+    DepositResult (``n_unreached``: kept triangles whose power is lost; ``n_followed``:
+    triangles with no vertex left that went to the first matter downstream).
+    """
+    vertex_rows = np.asarray(vertex_rows, dtype=np.int64)
+    centroids = np.ascontiguousarray(centroids, dtype=np.float64)
+    areas = np.asarray(areas, dtype=np.float64)
+    intensity = np.asarray(intensity, dtype=np.float64)
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    m = np.asarray(m, dtype=np.float64)
+    can_receive = np.asarray(can_receive)
+    n_tri = areas.shape[0]
+    n = x.shape[0]
+    if vertex_rows.shape != (n_tri, 3):
+        raise ValueError(f"vertex_rows must have shape ({n_tri}, 3), got {vertex_rows.shape}")
+    if np.any(vertex_rows >= n) or np.any(vertex_rows < -1):
+        raise ValueError(f"vertex_rows must be rows of x (0..{n - 1}) or -1")
+    if intensity.shape != (n_tri,) or centroids.shape != (n_tri, x.shape[1]):
+        raise ValueError(f"intensity ({n_tri},) and centroids ({n_tri}, dim) expected, got "
+                         f"{intensity.shape}, {centroids.shape}")
+    if np.shape(m) != (n,) or np.shape(out_q) != (n,) or can_receive.shape != (n,):
+        raise ValueError(f"m, out_q and can_receive must have shape ({n},)")
+    if not (isinstance(out_q, np.ndarray) and out_q.dtype == np.float64):
+        raise ValueError("out_q must be a float64 numpy array")
+    if can_receive.dtype != np.bool_:
+        raise ValueError("can_receive must be a bool array")
+    if not (np.all(np.isfinite(intensity)) and np.all(np.isfinite(areas))):
+        raise ValueError("intensity and areas must be finite")
+    if np.any(areas < 0):
+        raise ValueError("areas must be >= 0")
+    if follow is not None:
+        follow = np.asarray(follow, dtype=np.float64)
+        norm = float(np.linalg.norm(follow)) if follow.shape == (x.shape[1],) else 0.0
+        if not (math.isfinite(norm) and norm > 0):
+            raise ValueError(f"follow must be a finite nonzero ({x.shape[1]},) direction, got {follow}")
+        follow = follow / norm
+
+    power = intensity * areas
+    kept = (intensity >= threshold) & (areas > 0)
+    below_W = float(power[~kept].sum())
+    src = np.flatnonzero(kept)
+    rows = vertex_rows[src]
+    live = rows >= 0
+    live[live] = can_receive[rows[live]]
+    if np.any(live):
+        r_live = rows[live]
+        if not (np.all(m[r_live] > 0) and np.all(np.isfinite(m[r_live]))):
+            raise ValueError("m of receiving vertex particles must be positive and finite")
+    W = np.zeros(n)
+    accumulate_vertices(np.where(live, rows, 0), live, power[src], W)
+    none = np.flatnonzero(~live.any(axis=1))
+    reached = np.ones(src.size, dtype=np.bool_)
+    reached[none] = False
+    followed = np.zeros(src.size, dtype=np.bool_)
+    max_dist = 0.0
+    recv = np.flatnonzero(can_receive)
+    if none.size and follow is not None and recv.size:
+        reach = np.maximum(2.0 * np.sqrt(areas[src[none]] / np.pi), min_reach)
+        reach = np.nextafter(reach, 0.0)
+        hit, dist = _follow(centroids[src[none]], reach, follow, x[recv])
+        ok = hit >= 0
+        np.add.at(W, recv[hit[ok]], power[src[none[ok]]])
+        followed[none[ok]] = True
+        reached[none[ok]] = True
+        if ok.any():
+            max_dist = float(dist[ok].max())
+    out_q[:] = 0.0
+    has = W != 0.0
+    out_q[has] = W[has] / m[has]
     return DepositResult(
         deposited_W=float(np.dot(m, out_q)),
         lost_W=float(power[src[~reached]].sum()),

@@ -299,7 +299,8 @@ class Run:
         beam = self.beam_at(t_k)
         res = server.exchange(k, t_k, stl, np.maximum(tri_T, 0.0), beam)
         cent, areas = triangle_centroids_areas(tri)
-        dep = self.heating.deposit_sources(sim, cent, areas, res.intensity.astype(np.float64))
+        dep = self.heating.deposit_sources(sim, cent, areas, res.intensity.astype(np.float64),
+                                           vertices=self.beam_surface.vertices)
         self.keyhole.append(self._measure(tri, beam, t_k))
         rec.update({"triangles": int(len(tri)), "surface_particles": n_surf,
                     "incident_W": res.incident_W, "absorbed_W": res.absorbed_W,

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sph_server.base import particles as P
-from sph_server.heat.heat_sources import deposit
+from sph_server.heat.heat_sources import deposit, deposit_vertices
 from sph_server.base.symmetry import full_body_images, multiplicity, plane_axes
 from sph_server.terms import Field, TermBase, term
 
@@ -93,7 +93,13 @@ class LaserHeating(HeldHeatSource):
         self.cfg = scene.sections.get("coupling") or CouplingConfig()
         self.sym_axes = plane_axes(self.planes)
         self.sources = None  # (centroids (k, dim) m, areas (k,) m^2, intensity (k,) W/m^2)
+        #: ``coupling.deposit = "vertices"``: (rows (k, 3) int64, images (k, 3) int64) of the
+        #: sources' vertex particles, followed through reordering (-1: deleted)
+        self.vertices = None
         self._builds = 0
+        if self.cfg.deposit == "vertices" and sim.dim != 3:
+            raise ValueError("coupling.deposit = 'vertices' needs a 3D scene (the Delaunay "
+                             "surface's vertices are particles only in 3D)")
 
     def follow_dir(self, dim):
         """The beam direction for ``coupling.source_follow = "beam"``, else None."""
@@ -123,6 +129,8 @@ class LaserHeating(HeldHeatSource):
         can = (p.kind != P.KIND_WALL) & (p.heat_bc == P.HEAT_FREE)
         kw = dict(threshold=cfg.intensity_threshold, min_reach=cfg.min_reach_dx * sim.dx,
                   follow=self.follow_dir(sim.dim))
+        if cfg.deposit == "vertices":
+            return self._deposit_vertices(sim, can, cent, areas, intensity, q, kw)
         if not self.sym_axes:
             return deposit(cent, areas, intensity, p.x, p.m, p.rho, can, q, **kw)
         rows = np.flatnonzero(can)
@@ -135,9 +143,53 @@ class LaserHeating(HeldHeatSource):
         q[rows] = q_img.reshape(M, rows.size).sum(axis=0) / M
         return dep
 
-    def deposit_sources(self, sim, cent, areas, intensity):
+    def _deposit_vertices(self, sim, can, cent, areas, intensity, q, kw):
+        """``coupling.deposit = "vertices"``: P_s / 3 to each vertex particle (live ones; see
+        ``heat_sources.deposit_vertices``) into q (n,) W/kg; returns the full body's
+        DepositResult. With symmetry planes the vertices are the simulated particles' mirror
+        images the mesh was made of, and each simulated particle takes the mean of its M
+        images' shares, as with the sources."""
+        p = sim.particles
+        if self.vertices is None or self.vertices[0].shape[0] != areas.shape[0]:
+            raise ValueError("coupling.deposit = 'vertices' needs the mesh's vertex particles "
+                             "(deposit_sources(..., vertices=) from a Delaunay surface)")
+        v_rows, v_img = self.vertices
+        rows = np.flatnonzero(can)
+        pos = np.full(p.n, -1, dtype=np.int64)
+        pos[rows] = np.arange(rows.size)
+        M = self.full_factor
+        x_img, m_img = self.full_body(p.x[rows], p.m[rows])
+        at = np.where(v_rows >= 0, pos[np.maximum(v_rows, 0)], -1)
+        vr = np.where(at >= 0, v_img * rows.size + at, -1)
+        q_img = np.zeros(M * rows.size)
+        dep = deposit_vertices(vr, cent, areas, intensity, x_img, m_img,
+                               np.ones(M * rows.size, dtype=np.bool_), q_img, **kw)
+        q[:] = 0.0
+        q[rows] = q_img.reshape(M, rows.size).sum(axis=0) / M
+        return dep
+
+    def on_permute(self, order):
+        """New row r = old row ``order[r]``: the vertex particles follow; deleted ones -1."""
+        if self.vertices is None:
+            return
+        v_rows, v_img = self.vertices
+        size = max(int(np.max(order, initial=-1)), int(np.max(v_rows, initial=-1))) + 1
+        where = np.full(size, -1, dtype=np.int64)
+        where[order] = np.arange(order.size)
+        self.vertices = (np.where(v_rows >= 0, where[np.maximum(v_rows, 0)], -1), v_img)
+
+    def deposit_sources(self, sim, cent, areas, intensity, vertices=None):
         """Make the triangles (centroids (k, dim) m, areas (k,) m^2, absorbed intensity (k,)
-        W/m^2) this window's heat sources and deposit them; returns the DepositResult."""
+        W/m^2) this window's heat sources and deposit them; returns the DepositResult.
+        ``vertices`` (rows (k, 3) int64, images (k, 3) int64): the particle and mirror image
+        of each triangle vertex (``BeamSurface.vertices``), used by ``coupling.deposit =
+        "vertices"``."""
+        if self.cfg.deposit == "vertices":
+            if vertices is None:
+                raise ValueError("coupling.deposit = 'vertices' needs the vertex particles of "
+                                 "the mesh (a Delaunay surface)")
+            self.vertices = (np.asarray(vertices[0], dtype=np.int64).copy(),
+                             np.asarray(vertices[1], dtype=np.int64).copy())
         q = np.zeros(sim.particles.n)
         dep = self._deposit(sim, cent, areas, intensity, q)
         # what the sources carry; the per-step shortfall is booked in book_step
