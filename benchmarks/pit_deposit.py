@@ -65,8 +65,9 @@ if str(ROOT) not in sys.path:
 SCENE = ROOT / "benchmarks" / "scenes" / "dx_seeds" / "swq_dx35_seed1.toml"
 
 
-def pit_scene(dx, n_rays=None, scene_path=SCENE):
-    """The scene of ``scene_path`` with ``[solver] dx`` = dx (m) and optionally ``laser.n_rays``."""
+def pit_scene(dx, n_rays=None, scene_path=SCENE, deposit=None):
+    """The scene of ``scene_path`` with ``[solver] dx`` = dx (m) and optionally ``laser.n_rays``
+    and ``coupling.deposit`` ("sources" or "vertices")."""
     from sph_server.base.scene import SceneError, scene_from_dict
     from sph_server.base.toml_files import read_toml
 
@@ -75,6 +76,8 @@ def pit_scene(dx, n_rays=None, scene_path=SCENE):
     doc["name"] = f"pit_dx{dx * 1e6:.0f}"
     if n_rays is not None:
         doc["laser"]["n_rays"] = int(n_rays)
+    if deposit is not None:
+        doc.setdefault("coupling", {})["deposit"] = deposit
     return scene_from_dict(doc, str(scene_path))
 
 
@@ -149,11 +152,12 @@ class CountingExchange:
             cl.trace = orig
 
 
-def build_pit(dx, depth, radius, work, n_rays=None, shape="paraboloid", rounding=50e-6):
+def build_pit(dx, depth, radius, work, n_rays=None, shape="paraboloid", rounding=50e-6,
+              deposit=None):
     """A ``Run`` of the pit scene at dx with the cavity's particles deleted; returns the Run."""
     from sph_server.run.loop import Run
 
-    run = Run(pit_scene(dx, n_rays), Path(work) / f"{shape}_dx{dx * 1e6:.0f}_D{depth * 1e6:.0f}",
+    run = Run(pit_scene(dx, n_rays, deposit=deposit), Path(work) / f"{shape}_dx{dx * 1e6:.0f}_D{depth * 1e6:.0f}",
               force=True)
     sim = run.sim
     gone = inside_pit(sim.particles.x, run.path.z0, depth, radius, shape, rounding)
@@ -195,9 +199,9 @@ def column_stats(run, radius):
 
 
 def run_case(dx, depth, radius, seeds, work, n_rays=None, shape="paraboloid", rounding=50e-6,
-             reflection=None):
+             reflection=None, deposit=None):
     """Every seed of one (dx, D): a list of dicts (column_stats + tracer tallies)."""
-    run = build_pit(dx, depth, radius, work, n_rays, shape, rounding)
+    run = build_pit(dx, depth, radius, work, n_rays, shape, rounding, deposit)
     rows = []
     for s in seeds:
         ex = CountingExchange(run, s, reflection)
@@ -294,6 +298,8 @@ def main(argv=None):
     ap.add_argument("--rounding", type=float, default=50.0, help="cone: tip sphere radius, µm")
     ap.add_argument("--reflection", choices=["specular", "lambert"], default=None,
                     help="override the tracer's reflection (default: the scene's, specular)")
+    ap.add_argument("--deposit", choices=["sources", "vertices"], default=None,
+                    help="coupling.deposit (default: the scene's, sources)")
     ap.add_argument("--rays", type=int, default=None, help="laser.n_rays (default: the scene's)")
     ap.add_argument("--work", default=None, help="folder for the runs (default: a temp dir)")
     ap.add_argument("--json", default=None)
@@ -308,7 +314,7 @@ def main(argv=None):
         run = None
         for dx in dxs:
             rows, run = run_case(dx, D, R, a.seeds, work, a.rays, a.shape, a.rounding * 1e-6,
-                                 a.reflection)
+                                 a.reflection, a.deposit)
             result["cases"].extend(rows)
             f = {k: _ms([r[k] for r in rows]) for k in
                  ("absorbed_W", "deposited_W", "P_bot_Wm2", "col_bot_Wm2", "top_half_Wm2",
